@@ -1,0 +1,123 @@
+"""The interface every agent implements.
+
+An agent is a batch of ``S`` independent learners ("members"), one per seed,
+held in one batched model (stacked weights), so that many seeds train for
+little more than the cost of one. Member ``k`` learns only from env ``k``.
+
+Agents are stateless with respect to episodes: the harness keeps each env's
+frame history (:class:`resilbench.harness.history.History`) and hands the
+agent whole states ``s'_t = (x'_{t-M+1}, ..., x'_t)``, so a history never
+crosses an episode boundary, in acting or in replay. The agent does not run the
+training loop either: the harness does (Algorithm 1 of the paper), so all
+agents share one protocol.
+
+Shapes (``S`` members, ``B`` samples per member, ``M`` frames, ``A`` actions):
+
+- states: ``(S, B, M, *frame_shape)``; when acting ``B == 1`` is dropped:
+  ``(S, M, *frame_shape)``;
+- labels: ``(S, B, M)`` interference labels of each frame (0/1, or a type
+  index for multi-interference agents, 0 meaning clean);
+- Q-values: ``(S, B, A)``.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+
+@dataclass
+class ActOutput:
+    """What an agent did for one step of every member."""
+
+    actions: np.ndarray  # (S,) int64
+    q_values: np.ndarray  # (S, A) float32, of the head that chose the action
+    label_prob: np.ndarray | None = None  # (S,) predicted p(i_t = 1 | x'_t), if the agent predicts labels
+    epsilon: float | None = None  # exploration rate used, if any
+
+
+class Agent(abc.ABC):
+    """A batch of independent DQN-family learners, one per seed."""
+
+    #: the agent's config dataclass; fields are the ``-o key=value`` options
+    Config: ClassVar[type]
+
+    def __init__(
+        self,
+        observation_space: Any,
+        action_space: Any,
+        *,
+        seeds: Sequence[int],
+        frame_stack: int,
+        config: Mapping[str, Any] | None = None,
+        num_interference_types: int = 1,
+    ) -> None:
+        """``observation_space`` is the space of one frame; ``action_space`` must be Discrete."""
+
+    n_members: int
+    num_actions: int
+
+    @abc.abstractmethod
+    def act(self, states: np.ndarray, labels: np.ndarray | None, *, explore: bool) -> ActOutput:
+        """Choose actions for all members: ``states`` is ``(S, M, *frame)``.
+
+        ``labels`` ``(S, M)`` are the true labels in training (for agents that
+        use them) and ``None`` at test, when label-using agents predict them.
+        ``explore`` turns exploration (epsilon-greedy, noisy weights) on.
+        """
+
+    @abc.abstractmethod
+    def observe(
+        self,
+        states: np.ndarray,
+        labels: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        next_states: np.ndarray,
+        next_labels: np.ndarray,
+        terminated: np.ndarray,
+    ) -> Mapping[str, np.ndarray]:
+        """Store one transition per member and learn; return per-member training scalars.
+
+        ``next_states`` is the true successor (the final observation of an episode
+        that just ended, never the reset observation). Truncation is not
+        termination: ``terminated`` alone stops bootstrapping. Returned metric
+        names are stable (``losses/td``, ``losses/label``, ``charts/epsilon``...).
+        """
+
+    @abc.abstractmethod
+    def q_values(self, states: Any, labels: Any | None = None, *, members: Sequence[int] | None = None, soft_switch: bool = False) -> Any:
+        """Differentiable Q-values, a torch tensor ``(S', B, A)`` for states ``(S', B, M, *frame)``.
+
+        ``members`` selects which members' weights to use (default: all, ``S' == S``).
+        ``labels=None`` means test mode: agents with a label predictor use their
+        predicted labels. ``soft_switch=True`` replaces a hard, non-differentiable
+        label switch by its expectation under the predicted label probability,
+        for adaptive attacks.
+        """
+
+    def label_probs(self, states: Any, *, members: Sequence[int] | None = None) -> Any | None:
+        """Predicted ``p(i_t = 1 | x'_t)`` of the last frame, a tensor ``(S', B)``; ``None`` if the agent has no predictor."""
+        return None
+
+    @abc.abstractmethod
+    def state_dict(self) -> dict[str, Any]:
+        """All tensors needed to act identically after :meth:`load_state_dict` (weights, not replay)."""
+
+    @abc.abstractmethod
+    def load_state_dict(self, state: Mapping[str, Any]) -> None: ...
+
+    def save(self, path: str) -> None:
+        """Save weights with safetensors (atomically)."""
+        from resilbench.agents.checkpoint import save_checkpoint
+
+        save_checkpoint(self, path)
+
+    def load(self, path: str) -> None:
+        from resilbench.agents.checkpoint import load_checkpoint
+
+        load_checkpoint(self, path)
