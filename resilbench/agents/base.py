@@ -70,6 +70,13 @@ class Agent(abc.ABC):
         ``explore`` turns exploration (epsilon-greedy, noisy weights) on.
         """
 
+    def begin_episode(self, mask: np.ndarray) -> None:
+        """Called by the harness at every reset: ``mask`` ``(S,)`` marks the members whose env starts an episode.
+
+        Agents with per-episode memory (DQN-SA's last safe action) clear it here;
+        the default does nothing.
+        """
+
     @abc.abstractmethod
     def observe(
         self,

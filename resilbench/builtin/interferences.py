@@ -1,10 +1,83 @@
-"""Built-in interferences, registered through the public `register_interferences` hook."""
+"""Built-in interference types, registered through the public `register_interferences` hook.
+
+Entry points are lazy strings, so listing the types imports neither torch nor
+the implementation modules. ``params`` are the defaults of each class's
+keyword parameters (a test keeps the two in agreement); ``eps=None`` means
+0.1 calibrated stds on vector states and 1/255 of the range on pixels.
+"""
 
 from __future__ import annotations
 
 from resilbench import hookimpl
+from resilbench.registry import InterferenceSpec
+
+_PGD_PARAMS = {"eps": None, "norm": "linf", "steps": 10, "step_size": None, "random_start": True}
 
 
 @hookimpl
 def register_interferences(register) -> None:
-    pass
+    register(
+        InterferenceSpec(
+            id="gaussian-v0",
+            entry_point="resilbench.interference.noise:GaussianNoise",
+            description="Additive zero-mean Gaussian noise with the calibrated variance of clean states",
+            params={"sigma": 1.0},
+        )
+    )
+    register(
+        InterferenceSpec(
+            id="fgsm-v0",
+            entry_point="resilbench.interference.adversarial:FGSM",
+            description="FGSM (L-inf) against the agent's own Q-network: x + eps * sign(grad CE)",
+            needs_gradients=True,
+            params={"eps": None},
+        )
+    )
+    register(
+        InterferenceSpec(
+            id="pgd-v0",
+            entry_point="resilbench.interference.adversarial:PGD",
+            description="PGD (L-inf or L2, random start, 10 steps) against the agent's own Q-network",
+            needs_gradients=True,
+            params=_PGD_PARAMS,
+        )
+    )
+    register(
+        InterferenceSpec(
+            id="adaptive-pgd-v0",
+            entry_point="resilbench.interference.adversarial:AdaptivePGD",
+            description="PGD through the soft relaxation of a defence's hard switch, scored on the hard one",
+            needs_gradients=True,
+            params=_PGD_PARAMS,
+        )
+    )
+    register(
+        InterferenceSpec(
+            id="blackout-v0",
+            entry_point="resilbench.interference.occlusion:BlackOut",
+            description="Black-out: the whole observation set to 0",
+        )
+    )
+    register(
+        InterferenceSpec(
+            id="whiteout-v0",
+            entry_point="resilbench.interference.occlusion:WhiteOut",
+            description="White-out: every element at its maximum (space high, else calibrated maximum)",
+        )
+    )
+    register(
+        InterferenceSpec(
+            id="frozen-v0",
+            entry_point="resilbench.interference.frozen:FrozenFrame",
+            description="Frozen frame: the previously observed frame is shown again",
+        )
+    )
+    register(
+        InterferenceSpec(
+            id="mixture-v0",
+            entry_point="resilbench.interference.mixture:Mixture",
+            description="Multi-interference (CIQ-MI): a weighted mixture of types, labelled 1..K",
+            needs_gradients=True,  # its default components include FGSM
+            params={"components": ("gaussian-v0", "fgsm-v0"), "weights": None},
+        )
+    )

@@ -1,0 +1,249 @@
+"""Replay buffers for ``S`` members at once: uniform and prioritized.
+
+Each member has its own buffer (a slice of the arrays below) and its own
+sampling stream; all members add one transition per env step, in lockstep.
+
+Memory: states are sliding windows of ``M`` frames, so consecutive states of an
+episode share ``M - 1`` frames. Storing every state in full costs ``2M``
+frames per transition; here each frame is stored once in a per-member frame
+ring and a transition keeps the ring index of its state's first frame: its
+state is frames ``start .. start+M-1`` and its successor ``start+1 .. start+M``.
+An episode's first transition writes its ``M + 1`` frames, every later one only
+its new frame, so a transition costs ``1 + M / episode length`` frames. This is
+what makes ``buffer_size = 5e5`` with ``M = 10`` (LunarLander) or stacked
+pixels fit in memory, even for many members.
+
+Whether a state continues the previous transition is decided by comparing its
+values with the ring's newest ``M`` frames, so any history convention (padding
+with zeros or with the first frame) round-trips exactly. The frame ring holds
+``1.5 * buffer_size + M + 1`` frames; a transition whose first frame has been
+overwritten is dropped, so when episodes are shorter than about ``2M`` steps a
+member holds fewer than ``buffer_size`` transitions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from resilbench.errors import ResilbenchError
+
+
+@dataclass
+class Batch:
+    """``B`` sampled transitions per member; arrays are ``(S, B, ...)``."""
+
+    states: np.ndarray  # (S, B, M, *frame)
+    labels: np.ndarray  # (S, B, M) int
+    actions: np.ndarray  # (S, B) int64
+    rewards: np.ndarray  # (S, B) float32
+    next_states: np.ndarray  # (S, B, M, *frame)
+    next_labels: np.ndarray  # (S, B, M) int
+    terminated: np.ndarray  # (S, B) float32, 1.0 where the episode terminated
+    slots: np.ndarray  # (S, B) int64, buffer slots (for priority updates)
+    weights: np.ndarray | None = None  # (S, B) float32 importance-sampling weights (prioritized only)
+
+
+class FrameReplay:
+    """Uniform replay with frame-deduplicated storage (see the module docstring)."""
+
+    def __init__(
+        self, n_members: int, capacity: int, frame_shape: tuple[int, ...], frame_stack: int, dtype: np.dtype
+    ) -> None:
+        self.n_members, self.capacity, self.frame_stack = n_members, int(capacity), int(frame_stack)
+        self.frame_shape, self.dtype = tuple(frame_shape), np.dtype(dtype)
+        self.frame_capacity = self.capacity + self.capacity // 2 + self.frame_stack + 1
+        s, n = n_members, self.capacity
+        # member k's ring is rows [k * frame_capacity, (k + 1) * frame_capacity): gathering with
+        # np.take on flat row numbers is ~5x faster than 2-D fancy indexing (44 vs 231 us, 64 members)
+        self.frames = np.zeros((s * self.frame_capacity, *self.frame_shape), dtype=self.dtype)
+        self.frame_labels = np.zeros(s * self.frame_capacity, dtype=np.int16)
+        #: absolute number of frames written per member (ring index = value % frame_capacity)
+        self.frames_written = np.zeros(s, dtype=np.int64)
+        #: absolute frame index of each transition's first state frame
+        self.start = np.zeros((s, n), dtype=np.int64)
+        self.actions = np.zeros((s, n), dtype=np.int64)
+        self.rewards = np.zeros((s, n), dtype=np.float32)
+        self.terminated = np.zeros((s, n), dtype=np.float32)
+        #: transitions added per member (the same for all: members add in lockstep)
+        self.added = 0
+        #: absolute index of each member's oldest transition still stored
+        self.oldest = np.zeros(s, dtype=np.int64)
+        self._members = np.arange(s)
+        self._ring_base = self._members * self.frame_capacity
+        self._window = np.arange(self.frame_stack)
+        self._window1 = np.arange(self.frame_stack + 1)
+
+    def __len__(self) -> int:
+        """Transitions stored by the member holding the fewest."""
+        return int(self.added - self.oldest.max()) if self.added else 0
+
+    def sizes(self) -> np.ndarray:
+        return self.added - self.oldest
+
+    def add(
+        self,
+        states: np.ndarray,
+        labels: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        next_states: np.ndarray,
+        next_labels: np.ndarray,
+        terminated: np.ndarray,
+    ) -> None:
+        """Store one transition per member; states are ``(S, M, *frame)``, labels ``(S, M)``."""
+        m, cap = self.frame_stack, self.frame_capacity
+        states = np.asarray(states, dtype=self.dtype)
+        next_states = np.asarray(next_states, dtype=self.dtype)
+        if states.shape != (self.n_members, m, *self.frame_shape) or next_states.shape != states.shape:
+            raise ResilbenchError(
+                f"observe: states must be (S, M, *frame) = {(self.n_members, m, *self.frame_shape)}, "
+                f"got {states.shape} and {next_states.shape}"
+            )
+        if m > 1 and not (
+            np.array_equal(next_states[:, :-1], states[:, 1:]) and np.array_equal(next_labels[:, :-1], labels[:, 1:])
+        ):
+            raise ResilbenchError("observe: next_states must be states shifted by one frame (a sliding window of M)")
+        base, written = self._ring_base, self.frames_written
+        if self.added:
+            newest = base[:, None] + (written[:, None] - m + self._window) % cap
+            same = (np.take(self.frames, newest, axis=0) == states).reshape(self.n_members, -1).all(axis=1)
+            continues = same & (np.take(self.frame_labels, newest) == labels).all(axis=1)
+        else:
+            continues = np.zeros(self.n_members, dtype=bool)
+        start = np.where(continues, written - m, written)
+        restart = np.flatnonzero(~continues)
+        if restart.size:
+            rows = base[restart, None] + (written[restart, None] + self._window) % cap
+            self.frames[rows] = states[restart]
+            self.frame_labels[rows] = labels[restart]
+        last = base + (start + m) % cap
+        self.frames[last] = next_states[:, -1]
+        self.frame_labels[last] = next_labels[:, -1]
+        self.frames_written = start + m + 1
+
+        slot = self.added % self.capacity
+        self.start[:, slot] = start
+        self.actions[:, slot] = actions
+        self.rewards[:, slot] = rewards
+        self.terminated[:, slot] = terminated
+        self.added += 1
+        self._on_add(slot)
+        self._drop_stale()
+
+    def _drop_stale(self) -> None:
+        """Advance each member's oldest transition past those overwritten in either ring."""
+        oldest = np.maximum(self.oldest, self.added - self.capacity)
+        first_frame_kept = self.frames_written - self.frame_capacity
+        while True:
+            stale = self.start[self._members, oldest % self.capacity] < first_frame_kept
+            if not stale.any():
+                break
+            self._on_drop(np.flatnonzero(stale), oldest[stale] % self.capacity)
+            oldest = oldest + stale
+        self.oldest = oldest
+
+    def _on_add(self, slot: int) -> None:
+        """Hook for prioritized replay: a transition was written to ``slot`` of every member."""
+
+    def _on_drop(self, members: np.ndarray, slots: np.ndarray) -> None:
+        """Hook for prioritized replay: ``slots[i]`` of ``members[i]`` no longer holds a transition."""
+
+    def sample(self, uniforms: np.ndarray) -> Batch:
+        """Draw ``B`` transitions per member uniformly, with replacement; ``uniforms`` is ``(S, B)`` in [0, 1)."""
+        count = self.added - self.oldest
+        t = self.oldest[:, None] + (uniforms * count[:, None]).astype(np.int64)
+        return self.gather(np.minimum(t, self.added - 1) % self.capacity)
+
+    def gather(self, slots: np.ndarray) -> Batch:
+        """The transitions at ``slots`` ``(S, B)``, with states rebuilt from the frame ring."""
+        rows = self._members[:, None]
+        start = self.start[rows, slots]
+        ring_rows = self._ring_base[:, None, None] + (start[..., None] + self._window1) % self.frame_capacity
+        frames = np.take(self.frames, ring_rows, axis=0)  # (S, B, M + 1, *frame)
+        labels = np.take(self.frame_labels, ring_rows)
+        m = self.frame_stack
+        return Batch(
+            states=frames[:, :, :m],
+            labels=labels[:, :, :m],
+            actions=self.actions[rows, slots],
+            rewards=self.rewards[rows, slots],
+            next_states=frames[:, :, 1:],
+            next_labels=labels[:, :, 1:],
+            terminated=self.terminated[rows, slots],
+            slots=slots,
+        )
+
+
+class PrioritizedReplay(FrameReplay):
+    """Proportional prioritized replay (Schaul et al. 2016, Sec. 3.3), one sum tree per member.
+
+    ``P(i) = p_i^alpha / sum_k p_k^alpha`` with ``p_i = |delta_i| + eps``; new
+    transitions get the largest priority seen so far. Importance-sampling weights
+    ``w_i = (N P(i))^-beta`` are normalised by the largest weight in the member's
+    batch (Schaul et al., Algorithm 1). Sampling is stratified: the ``j``-th of ``B``
+    draws falls in the ``j``-th equal segment of the total priority.
+    """
+
+    def __init__(
+        self,
+        n_members: int,
+        capacity: int,
+        frame_shape: tuple[int, ...],
+        frame_stack: int,
+        dtype: np.dtype,
+        *,
+        alpha: float,
+        beta: float,
+        eps: float,
+    ) -> None:
+        super().__init__(n_members, capacity, frame_shape, frame_stack, dtype)
+        self.alpha, self.beta, self.eps = alpha, beta, eps
+        self.leaves = 1 << max(0, (self.capacity - 1).bit_length())
+        self.depth = self.leaves.bit_length() - 1
+        #: node i has children 2i and 2i+1; leaves start at index `leaves`; node 1 is the total
+        self.tree = np.zeros((n_members, 2 * self.leaves), dtype=np.float64)
+        #: largest p^alpha seen per member (new transitions get it)
+        self.max_priority = np.ones(n_members, dtype=np.float64)
+
+    def _set(self, rows: np.ndarray, slots: np.ndarray, values: np.ndarray) -> None:
+        """Set leaves ``(rows, slots)`` (any matching shapes) and recompute their ancestors."""
+        node = slots + self.leaves
+        self.tree[rows, node] = values
+        for _ in range(self.depth):
+            node = node >> 1
+            self.tree[rows, node] = self.tree[rows, 2 * node] + self.tree[rows, 2 * node + 1]
+
+    def _on_add(self, slot: int) -> None:
+        self._set(self._members, np.full(self.n_members, slot), self.max_priority)
+
+    def _on_drop(self, members: np.ndarray, slots: np.ndarray) -> None:
+        self._set(members, slots, np.zeros(len(members)))
+
+    def sample(self, uniforms: np.ndarray) -> Batch:
+        s, b = uniforms.shape
+        total = self.tree[:, 1]
+        value = (np.arange(b) + uniforms) / b * total[:, None]
+        rows = self._members[:, None]
+        node = np.ones((s, b), dtype=np.int64)
+        for _ in range(self.depth):
+            left = 2 * node
+            left_sum = self.tree[rows, left]
+            right_sum = self.tree[rows, left + 1]
+            # never descend into an empty subtree, even when rounding puts value past a sum
+            go_right = ((value >= left_sum) & (right_sum > 0)) | (left_sum <= 0)
+            value = np.where(go_right, value - left_sum, value)
+            node = left + go_right
+        slots = node - self.leaves
+        batch = self.gather(slots)
+        prob = self.tree[rows, node] / total[:, None]
+        weights = (self.sizes()[:, None] * prob) ** (-self.beta)
+        batch.weights = (weights / weights.max(axis=1, keepdims=True)).astype(np.float32)
+        return batch
+
+    def update_priorities(self, slots: np.ndarray, td_errors: np.ndarray) -> None:
+        """Set the priorities of sampled ``slots`` ``(S, B)`` from their absolute TD errors."""
+        priority = (np.abs(td_errors).astype(np.float64) + self.eps) ** self.alpha
+        self._set(self._members[:, None], slots, priority)
+        self.max_priority = np.maximum(self.max_priority, priority.max(axis=1))

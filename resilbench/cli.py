@@ -1,0 +1,207 @@
+"""The ``resilbench`` command line: a thin layer over the library.
+
+Every command parses its arguments, calls one library function and prints the
+result. User errors become one line on stderr and a non-zero exit code.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from typing import Any
+
+import click
+
+from resilbench import __version__
+from resilbench.errors import ResilbenchError
+
+EXAMPLES = """
+\b
+Examples:
+  resilbench run                                   # DQN on CartPole-v0, 20% i.i.d. black-out
+  resilbench run --agent ciq --interference fgsm   # CIQ under FGSM attack
+  resilbench run --agent ciq --seeds 10 -o lr=1e-3 -i eps=0.2
+  resilbench list agents --json
+  resilbench leaderboard build runs/
+"""
+
+BUILTIN_COMMANDS = ("list", "run", "leaderboard", "inspect")
+
+
+class LazyGroup(click.Group):
+    """A group whose plugin subcommands load only when one is asked for by name.
+
+    ``resilbench --help`` lists the built-in commands without loading plugins;
+    an unknown command name triggers plugin loading and ``register_commands``.
+    """
+
+    _plugins_added = False
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        command = super().get_command(ctx, cmd_name)
+        if command is None and not self._plugins_added:
+            self._plugins_added = True
+            from resilbench.plugins import get_plugins
+
+            get_plugins().register_commands(self)
+            command = super().get_command(ctx, cmd_name)
+        return command
+
+
+def _fail(exc: ResilbenchError) -> None:
+    raise click.ClickException(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+
+
+class Main(LazyGroup):
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except ResilbenchError as exc:
+            _fail(exc)
+
+
+@click.group(cls=Main, epilog=EXAMPLES, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, "--version", prog_name="resilbench")
+def cli() -> None:
+    """resilbench: how well do RL agents withstand observational interference?
+
+    Black-outs, frozen frames, Gaussian noise, FGSM/PGD attacks and their
+    mixtures, on any Gymnasium env, with the CIQ agent (Yang et al., AAAI 2022),
+    its baselines and the paper's metrics.
+    """
+
+
+def _print_json(data: Any) -> None:
+    click.echo(json.dumps(data, indent=2, sort_keys=False))
+
+
+@cli.command("list")
+@click.argument("kind", type=click.Choice(["envs", "interferences", "agents", "plugins"]))
+@click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
+def list_command(kind: str, as_json: bool) -> None:
+    """List installed envs, interferences, agents or plugins."""
+    from resilbench import catalog
+
+    rows = catalog.describe(kind)
+    if as_json:
+        _print_json(rows)
+    else:
+        catalog.print_table(kind, rows)
+
+
+def _parse_pairs(pairs: tuple[str, ...], flag: str) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.strip():
+            raise ResilbenchError(f"{flag} takes key=value, got {pair!r}")
+        out[key.strip()] = value.strip()
+    return out
+
+
+@cli.command()
+@click.option("--env", "env_id", default="cartpole-v0", show_default=True, help="Environment id (the paper's Env1 by default).")
+@click.option("--agent", "agent_id", default="dqn", show_default=True, help="Agent id.")
+@click.option("--interference", "interference_id", default="blackout", show_default=True, help="Training and test interference type.")
+@click.option("--level", type=float, default=None, help="Training interference probability in [0, 1] (protocol default: 0.2).")
+@click.option("--test-interference", default=None, help="Test on another interference type (transfer); default: the training type.")
+@click.option("--seed", type=int, default=0, show_default=True, help="First seed.")
+@click.option("--seeds", "n_seeds", type=int, default=None, help="Number of seeds, trained in one batched model (protocol default).")
+@click.option("--protocol", "protocol_id", default="ciq-aaai22-v1", show_default=True, help="Benchmark protocol.")
+@click.option("--out", "out_dir", default="runs", show_default=True, type=click.Path(file_okay=False), help="Where run directories go.")
+@click.option("-o", "agent_options", multiple=True, metavar="KEY=VALUE", help="Agent option (repeatable).")
+@click.option("-i", "interference_options", multiple=True, metavar="KEY=VALUE", help="Interference option (repeatable).")
+@click.option("-e", "env_options", multiple=True, metavar="KEY=VALUE", help="Env option, e.g. -e discretize=bins3 (repeatable).")
+@click.option("--record", "record", default=None, is_flag=False, flag_value="", metavar="[PATH.rrd]",
+              help="Record evaluation episodes to a rerun file (default <run dir>/rollouts.rrd).")
+@click.option("--record-episodes", default=1, show_default=True, help="Evaluation episodes to record per condition and seed.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def run(env_id: str, agent_id: str, interference_id: str, level: float | None, test_interference: str | None,
+        seed: int, n_seeds: int | None, protocol_id: str, out_dir: str, agent_options: tuple[str, ...],
+        interference_options: tuple[str, ...], env_options: tuple[str, ...], record: str | None,
+        record_episodes: int, quiet: bool) -> None:
+    """Train an agent under interference and evaluate it with a benchmark protocol.
+
+    Writes <out>/<run>/results.json (schema-validated) and prints a table of
+    return per test level, CLEVER-Q, AC-Rate and label accuracy. Rerunning the
+    same command reuses the seeds that already finished.
+    """
+    from resilbench.harness.run import RunRequest, run_benchmark
+    from resilbench.harness.report import print_summary
+
+    request = RunRequest(
+        env_id=env_id,
+        agent_id=agent_id,
+        interference_id=interference_id,
+        level=level,
+        test_interference_id=test_interference,
+        first_seed=seed,
+        n_seeds=n_seeds,
+        protocol_id=protocol_id,
+        out_dir=out_dir,
+        agent_options=_parse_pairs(agent_options, "-o"),
+        interference_options=_parse_pairs(interference_options, "-i"),
+        env_options=_parse_pairs(env_options, "-e"),
+        record=record,
+        record_episodes=record_episodes,
+    )
+    result = run_benchmark(request, progress=not quiet)
+    print_summary(result)
+    if result.document["status"] != "ok":
+        sys.exit(1)
+
+
+@cli.group()
+def leaderboard() -> None:
+    """Build, validate and show leaderboards from result files."""
+
+
+@leaderboard.command("build")
+@click.argument("results", nargs=-1, type=click.Path(exists=True))
+@click.option("--out", "out_dir", default="leaderboards", show_default=True, type=click.Path(file_okay=False))
+def leaderboard_build(results: tuple[str, ...], out_dir: str) -> None:
+    """Aggregate results.json files (or run directories) into leaderboards/<protocol>/<env>.json."""
+    from resilbench import leaderboard as lb
+
+    for path in lb.build(list(results) or ["runs"], out_dir):
+        click.echo(f"wrote {path}")
+
+
+@leaderboard.command("validate")
+@click.argument("paths", nargs=-1, type=click.Path(exists=True))
+def leaderboard_validate(paths: tuple[str, ...]) -> None:
+    """Check leaderboard files: schema, provenance, seeds, protocol, config hashes."""
+    from resilbench import leaderboard as lb
+
+    problems = lb.validate_paths(list(paths) or ["leaderboards"])
+    for problem in problems:
+        click.echo(problem, err=True)
+    if problems:
+        raise click.ClickException(f"{len(problems)} problem(s) found")
+    click.echo("ok")
+
+
+@leaderboard.command("show")
+@click.argument("path", type=click.Path(exists=True))
+def leaderboard_show(path: str) -> None:
+    """Print a leaderboard as a table."""
+    from resilbench import leaderboard as lb
+
+    lb.show(path)
+
+
+@cli.command()
+@click.argument("target", type=click.Path(exists=True))
+def inspect(target: str) -> None:
+    """Open a recorded run (RUN_DIR or FILE.rrd) in the rerun viewer, or summarise it headless."""
+    from resilbench.recording.inspect import inspect_recording
+
+    inspect_recording(target)
+
+
+def main() -> None:
+    cli(prog_name="resilbench")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,124 @@
+"""Versioned benchmark protocols.
+
+A protocol fixes everything that changes the numbers of a run apart from the
+agent, the env and the interference being compared: the training budget and
+its early stop, the test conditions, the number of evaluation episodes, the
+seeds a leaderboard needs and the metric parameters. Changing any of these
+means a new protocol id; ``docs/protocol.md`` specifies each protocol in full.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from resilbench.errors import UnknownIdError
+
+
+@dataclass(frozen=True)
+class TestCondition:
+    """One evaluation condition: an interference schedule at some level."""
+
+    name: str  # stable key in results.json: "p=0.20", "cosine", "markov"
+    schedule: str  # "iid" | "cosine" | "markov"
+    level: float | None = None  # i.i.d. probability (None for the dynamic schedules)
+    options: dict[str, Any] = field(default_factory=dict)  # schedule parameters
+
+
+@dataclass(frozen=True)
+class CleverQSettings:
+    norms: tuple[str, ...] = ("2", "inf")
+    n_states: int = 50  # recorded clean states scored per seed
+    n_batches: int = 50  # N_b
+    batch_size: int = 64  # N_s
+    radius: float = 2.0  # R, in units of the env's calibrated per-dimension std (see docs/protocol.md)
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class Protocol:
+    id: str
+    description: str
+    #: training interference: i.i.d. at this probability unless the run overrides --level
+    train_level: float
+    train_schedule: str
+    #: each member trains until its periodic evaluation reaches the env's target, or this many episodes
+    max_train_episodes: int
+    #: periodic evaluation (Algorithm 1's eval_steps): every this many env steps ...
+    eval_every_steps: int
+    #: ... with this many greedy episodes under the training interference
+    eval_episodes_during_training: int
+    #: extra env-step cap for envs without a short episode limit (None: episodes alone bound training)
+    max_train_steps: int | None
+    test_conditions: tuple[TestCondition, ...]
+    test_episodes: int  # evaluation episodes per condition and seed
+    default_seeds: int  # what `resilbench run` uses when --seeds is not given
+    leaderboard_min_seeds: int
+    clever_q: CleverQSettings
+    #: seed offsets: evaluation streams are derived from (run seed, condition, episode) and never from the agent
+    eval_seed_base: int = 1_000_003
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready (tuples become lists), so it compares equal to what results.json holds."""
+        return json.loads(json.dumps(asdict(self)))
+
+
+def _levels(*levels: float) -> tuple[TestCondition, ...]:
+    return tuple(TestCondition(name=f"p={p:.2f}", schedule="iid", level=p) for p in levels)
+
+
+CIQ_AAAI22_V1 = Protocol(
+    id="ciq-aaai22-v1",
+    description="The CIQ paper's protocol (Yang et al., AAAI 2022): train under 20% i.i.d. interference until the "
+    "target or 400 episodes; test at 0-50% i.i.d., on the cosine schedule and on the Markov schedule of appendix E.",
+    train_level=0.2,
+    train_schedule="iid",
+    max_train_episodes=400,
+    eval_every_steps=2000,
+    eval_episodes_during_training=5,
+    max_train_steps=None,
+    test_conditions=_levels(0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
+    + (
+        TestCondition(name="cosine", schedule="cosine", options={"low": 0.0, "high": 0.3, "every": 10}),
+        TestCondition(name="markov", schedule="markov", options={"p11": 0.55, "p10": 0.05}),
+    ),
+    test_episodes=10,
+    default_seeds=3,
+    leaderboard_min_seeds=10,
+    clever_q=CleverQSettings(),
+)
+
+# A tiny protocol for tests and smoke runs: same structure, budgets cut to seconds.
+SMOKE_V1 = Protocol(
+    id="smoke-v1",
+    description="A seconds-long smoke test of the whole pipeline; its numbers mean nothing.",
+    train_level=0.2,
+    train_schedule="iid",
+    max_train_episodes=3,
+    eval_every_steps=50,
+    eval_episodes_during_training=1,
+    max_train_steps=300,
+    test_conditions=_levels(0.0, 0.2)
+    + (
+        TestCondition(name="cosine", schedule="cosine", options={"low": 0.0, "high": 0.3, "every": 10}),
+        TestCondition(name="markov", schedule="markov", options={"p11": 0.55, "p10": 0.05}),
+    ),
+    test_episodes=1,
+    default_seeds=2,
+    leaderboard_min_seeds=2,
+    clever_q=CleverQSettings(n_states=4, n_batches=5, batch_size=8),
+)
+
+PROTOCOLS: dict[str, Protocol] = {p.id: p for p in (CIQ_AAAI22_V1, SMOKE_V1)}
+
+
+def get_protocol(protocol_id: str) -> Protocol:
+    try:
+        return PROTOCOLS[protocol_id.lower()]
+    except KeyError:
+        import difflib
+
+        close = difflib.get_close_matches(protocol_id.lower(), PROTOCOLS, n=2)
+        hint = f"; did you mean {' or '.join(map(repr, close))}?" if close else ""
+        raise UnknownIdError(f"unknown protocol {protocol_id!r}{hint} (known: {', '.join(PROTOCOLS)})") from None

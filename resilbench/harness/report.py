@@ -1,0 +1,45 @@
+"""The table ``resilbench run`` ends with."""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+def _fmt(value: Any, digits: int = 1, percent: bool = False) -> str:
+    if value is None:
+        return "-"
+    return f"{100 * value:.{digits}f}%" if percent else f"{value:.{digits}f}"
+
+
+def print_summary(outcome: Any) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    doc = outcome.document
+    summary = doc["summary"]
+    cfg = doc["config"]
+    console = Console()
+    title = (
+        f"{cfg['agent']['id']} on {cfg['env']['id']}, trained under {cfg['interference']['train']['id']} "
+        f"at {cfg['interference']['train']['level']:g}, tested under {cfg['interference']['test']['id']} "
+        f"({summary['seeds_ok']}/{len(doc['seeds'])} seeds ok, protocol {doc['protocol']['id']})"
+    )
+    table = Table(title=title, title_justify="left")
+    for header in ("test condition", "return (mean)", "95% CI", "AC-Rate", "label acc."):
+        table.add_column(header, justify="right")
+    for name, row in summary["conditions"].items():
+        ci = row["ci"]
+        ci_text = "-" if ci is None or ci[0] is None else f"[{ci[0]:.1f}, {ci[1]:.1f}]"
+        table.add_row(name, _fmt(row["mean_return"]), ci_text, _fmt(row["ac_rate"], percent=True),
+                      _fmt(row["label_accuracy"], percent=True))
+    console.print(table)
+    for norm, row in summary["clever_q"].items():
+        ci = row["ci"]
+        ci_text = "" if ci is None or ci[0] is None else f" (95% CI [{ci[0]:.3f}, {ci[1]:.3f}])"
+        console.print(f"CLEVER-Q (l{norm}): {_fmt(row['mean'], 3)}{ci_text}")
+    if summary.get("episodes_to_target") is not None:
+        console.print(f"episodes to target (mean over solved seeds): {summary['episodes_to_target']:.0f}; "
+                      f"solved: {_fmt(summary['solved_fraction'], 0, percent=True)} of seeds")
+    if doc["status"] != "ok":
+        console.print(f"[red]run failed:[/red] {doc['failure_reason']}")
+    console.print(f"results: {outcome.run_dir / 'results.json'}  ({doc['wall_time_s']:.0f} s)")

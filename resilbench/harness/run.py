@@ -1,0 +1,279 @@
+"""One benchmark run: resolve the components, train, evaluate, score, write results.json.
+
+A run is one (protocol, env, agent, interference, level, options) with one or
+more seeds. Its directory holds one file per finished seed
+(``seeds/seed-0000.json``) and the aggregate ``results.json``, each written
+atomically. Rerunning the same command finds the finished seeds (same config
+hash) and trains only the missing ones, in one batched model.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from dataclasses import asdict, dataclass, field, is_dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from resilbench.errors import ConfigError, ResilbenchError
+from resilbench.harness import scoring
+from resilbench.harness.evaluate import evaluate
+from resilbench.harness.protocol import Protocol, TestCondition, get_protocol
+from resilbench.harness.train import MemberLog, train
+from resilbench.plugins import get_plugins
+from resilbench.registry import AgentSpec, EnvSpec, InterferenceSpec
+from resilbench.results import (
+    RESULTS_SCHEMA_VERSION,
+    CorruptResultError,
+    config_hash,
+    provenance,
+    read_json,
+    validate,
+    write_json_atomic,
+)
+
+
+@dataclass
+class RunRequest:
+    """Everything ``resilbench run`` was asked for."""
+
+    env_id: str = "cartpole-v0"
+    agent_id: str = "dqn"
+    interference_id: str = "blackout"
+    level: float | None = None
+    test_interference_id: str | None = None
+    first_seed: int = 0
+    n_seeds: int | None = None
+    protocol_id: str = "ciq-aaai22-v1"
+    out_dir: str = "runs"
+    agent_options: dict[str, Any] = field(default_factory=dict)
+    interference_options: dict[str, Any] = field(default_factory=dict)
+    env_options: dict[str, Any] = field(default_factory=dict)
+    record: str | None = None
+    record_episodes: int = 1
+
+
+@dataclass
+class RunOutcome:
+    run_dir: Path
+    document: dict[str, Any]
+
+
+@dataclass
+class Resolved:
+    """The request resolved against the installed plugins and the protocol."""
+
+    protocol: Protocol
+    env: EnvSpec
+    agent: AgentSpec
+    train_interference: InterferenceSpec
+    test_interference: InterferenceSpec
+    level: float
+    seeds: list[int]
+    agent_config: dict[str, Any]
+    config: dict[str, Any]
+    config_hash: str
+    run_dir: Path
+
+
+def resolve(request: RunRequest) -> Resolved:
+    """Look everything up and validate it, before any work starts (bad input fails fast)."""
+    plugins = get_plugins()
+    protocol = get_protocol(request.protocol_id)
+    env = plugins.envs.get(request.env_id)
+    env.check_available()
+    if env.observation == "multi-agent":
+        raise ConfigError(f"{env.id} is multi-agent; the single-agent harness cannot run it yet")
+    agent = plugins.agents.get(request.agent_id)
+    agent.check_available()
+    train_intf = plugins.interferences.get(request.interference_id)
+    test_intf = plugins.interferences.get(request.test_interference_id or request.interference_id)
+    level = protocol.train_level if request.level is None else float(request.level)
+    if not 0.0 <= level <= 1.0:
+        raise ConfigError(f"--level must be in [0, 1], got {level:g}")
+    n_seeds = protocol.default_seeds if request.n_seeds is None else request.n_seeds
+    if n_seeds < 1:
+        raise ConfigError(f"--seeds must be at least 1, got {n_seeds}")
+    seeds = list(range(request.first_seed, request.first_seed + n_seeds))
+
+    from resilbench.agents.factory import resolve_config
+
+    agent_config = _plain(resolve_config(agent, env, request.agent_options))
+    from resilbench.make import check_interference_options
+
+    train_options = check_interference_options(train_intf, env, request.interference_options)
+    test_options = check_interference_options(test_intf, env, request.interference_options)
+    config = {
+        "protocol_id": protocol.id,
+        "env": {"id": env.id, "options": dict(request.env_options), "spec": env.to_dict()},
+        "agent": {"id": agent.id, "config": agent_config, "spec": agent.to_dict()},
+        "interference": {
+            "train": {"id": train_intf.id, "level": level, "schedule": protocol.train_schedule, "options": train_options},
+            "test": {"id": test_intf.id, "level": None, "schedule": "protocol", "options": test_options},
+        },
+    }
+    chash = config_hash(config)
+    name = "__".join([env.id, agent.id, f"{train_intf.id}-{level:g}"])
+    if test_intf.id != train_intf.id:
+        name += f"__test-{test_intf.id}"
+    run_dir = Path(request.out_dir) / f"{re.sub(r'[^A-Za-z0-9_.=-]+', '_', name)}__{chash[:8]}"
+    return Resolved(protocol, env, agent, train_intf, test_intf, level, seeds, agent_config, config, chash, run_dir)
+
+
+def _plain(value: Any) -> Any:
+    if is_dataclass(value) and not isinstance(value, type):
+        value = asdict(value)
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _seed_path(run_dir: Path, seed: int) -> Path:
+    return run_dir / "seeds" / f"seed-{seed:04d}.json"
+
+
+def finished_seeds(resolved: Resolved) -> dict[int, dict[str, Any]]:
+    """Seed results already on disk for this exact config (resume); others are ignored, never deleted."""
+    done: dict[int, dict[str, Any]] = {}
+    for seed in resolved.seeds:
+        path = _seed_path(resolved.run_dir, seed)
+        if not path.exists():
+            continue
+        try:
+            document = read_json(path)
+        except CorruptResultError:
+            continue  # a corrupt seed file is recomputed (and then replaced atomically)
+        if document.get("config_hash") == resolved.config_hash and document.get("run", {}).get("seed") == seed:
+            done[seed] = document["run"]
+    return done
+
+
+def run_benchmark(request: RunRequest, progress: bool = True) -> RunOutcome:
+    resolved = resolve(request)
+    started = time.perf_counter()
+    runs = finished_seeds(resolved)
+    todo = [s for s in resolved.seeds if s not in runs]
+    if todo:
+        groups = [todo] if resolved.agent.batched else [[s] for s in todo]
+        for group in groups:
+            for seed_run in _train_and_score(resolved, group, request, progress):
+                write_json_atomic(
+                    _seed_path(resolved.run_dir, seed_run["seed"]),
+                    {"config_hash": resolved.config_hash, "run": seed_run},
+                )
+                runs[seed_run["seed"]] = seed_run
+    ordered = [runs[s] for s in resolved.seeds]
+    document = _document(resolved, ordered, time.perf_counter() - started, request)
+    validate(document, "results", where="results.json")
+    write_json_atomic(resolved.run_dir / "results.json", document)
+    return RunOutcome(resolved.run_dir, document)
+
+
+def _train_and_score(resolved: Resolved, seeds: list[int], request: RunRequest, show: bool) -> list[dict[str, Any]]:
+    import torch
+
+    from resilbench.agents.factory import make_agent
+    from resilbench.harness.progress import Progress
+    from resilbench.make import make_vector_env
+
+    torch.set_num_threads(1)  # small models: one thread is fastest, and results do not depend on thread count
+    protocol, env_spec = resolved.protocol, resolved.env
+    started = time.perf_counter()
+    agent = make_agent(resolved.agent.id, env_spec.id, seeds=seeds, options=request.agent_options)
+    train_options = resolved.config["interference"]["train"]["options"]
+    test_options = resolved.config["interference"]["test"]["options"]
+
+    def vector_env(interference: str, condition: TestCondition | None, level: float, options: dict[str, Any], autoreset: str):
+        schedule = {} if condition is None else {"schedule": condition.schedule, **condition.options}
+        return make_vector_env(
+            env_spec.id, n=len(seeds), interference=interference, level=level,
+            seeds=seeds, autoreset=autoreset, env_options=request.env_options, **{**options, **schedule},
+        )
+
+    train_env = vector_env(resolved.train_interference.id, None, resolved.level, train_options, "same-step")
+    train_condition = TestCondition(name="train-eval", schedule=protocol.train_schedule, level=resolved.level)
+    eval_env = vector_env(resolved.train_interference.id, train_condition, resolved.level, train_options, "disabled")
+
+    def periodic_evaluation() -> np.ndarray:
+        traces = evaluate(agent, eval_env, seeds, "train-eval", protocol.eval_episodes_during_training,
+                          env_spec.frame_stack, protocol.eval_seed_base)
+        return np.array([np.mean([t.total_return for t in member]) for member in traces])
+
+    with Progress(show, total_episodes=protocol.max_train_episodes * len(seeds), label=f"train {resolved.agent.id}") as bar:
+        logs = train(agent, resolved.agent.uses_labels, train_env, seeds, protocol, env_spec.target,
+                     env_spec.frame_stack, periodic_evaluation, on_step=bar.update)
+    train_env.close()
+    eval_env.close()
+
+    recorder = None
+    if request.record is not None:
+        from resilbench.recording.recorder import open_recorder
+
+        recorder = open_recorder(request.record or str(resolved.run_dir / "rollouts.rrd"), env_spec, resolved, request)
+        recorder.attach_agent(agent)
+
+    evaluations: dict[str, list[dict[str, Any]]] = {}
+    with Progress(show, total_episodes=len(protocol.test_conditions), label="evaluate") as bar:
+        for condition in protocol.test_conditions:
+            level = condition.level if condition.level is not None else 0.0
+            env = vector_env(resolved.test_interference.id, condition, level, test_options, "disabled")
+            observer = recorder.for_condition(condition.name) if recorder is not None else None
+            traces = evaluate(agent, env, seeds, condition.name, protocol.test_episodes, env_spec.frame_stack,
+                              protocol.eval_seed_base, observer=observer)
+            env.close()
+            evaluations[condition.name] = [scoring.condition_result(member, resolved.agent.predicts_labels) for member in traces]
+            bar.advance()
+    if recorder is not None:
+        recorder.close()
+
+    clever = scoring.clever_q_per_member(agent, env_spec, protocol)
+    elapsed = time.perf_counter() - started
+    runs = []
+    for k, seed in enumerate(seeds):
+        log: MemberLog = logs[k]
+        runs.append({
+            "seed": seed,
+            "status": "failed" if log.failure else "ok",
+            "failure_reason": log.failure,
+            "wall_time_s": elapsed / len(seeds),
+            "train": log.to_dict(),
+            "eval": {name: results[k] for name, results in evaluations.items()},
+            "clever_q": clever[k],
+        })
+    return runs
+
+
+def _document(resolved: Resolved, runs: list[dict[str, Any]], wall_time: float, request: RunRequest) -> dict[str, Any]:
+    failed = [r for r in runs if r["status"] != "ok"]
+    reason = "; ".join(f"seed {r['seed']}: {r['failure_reason']}" for r in failed) or None
+    plugins = get_plugins()
+    recording = None
+    if request.record is not None:
+        path = request.record or str(resolved.run_dir / "rollouts.rrd")
+        from resilbench.recording.entities import ENTITY_PATHS
+
+        recording = {"path": path, "entities": list(ENTITY_PATHS)}
+    return {
+        "schema_version": RESULTS_SCHEMA_VERSION,
+        "kind": "resilbench-result",
+        "status": "failed" if failed else "ok",
+        "failure_reason": reason,
+        "provenance": provenance(plugins.distributions()),
+        "protocol": resolved.protocol.to_dict(),
+        "config": resolved.config,
+        "config_hash": resolved.config_hash,
+        "seeds": resolved.seeds,
+        "runs": runs,
+        "summary": scoring.summarize(runs, resolved.protocol),
+        "wall_time_s": wall_time,
+        "recording": recording,
+    }
+
+
+__all__ = ["RunOutcome", "RunRequest", "resolve", "run_benchmark", "ResilbenchError"]

@@ -1,0 +1,194 @@
+"""Training: the paper's Algorithm 1, for all members (seeds) at once.
+
+Each member acts on the interfered state ``s'_t``, learns from its own
+transitions (with the true labels ``i_t`` when its spec uses labels), and is
+evaluated every ``eval_every_steps`` env steps under the training interference.
+A member stops learning when that evaluation reaches the env's target or after
+``max_train_episodes`` episodes; its weights are frozen there (restored at the
+end), so a member's result never depends on how long the others train.
+A member whose losses or Q-values stop being finite fails with a reason and is
+never scored.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from resilbench.agents.base import Agent
+from resilbench.harness.attack import AgentAttackTarget
+from resilbench.harness.history import History
+from resilbench.harness.protocol import Protocol
+
+#: Q-values beyond this are divergence (CartPole's true values are below 100)
+DIVERGENCE_LIMIT = 1e6
+
+
+@dataclass
+class MemberLog:
+    """What training did for one member."""
+
+    episode_returns: list[float] = field(default_factory=list)
+    env_steps: int = 0
+    learning_curve: list[dict[str, Any]] = field(default_factory=list)
+    episodes_to_target: int | None = None
+    stopped: bool = False
+    failure: str | None = None
+    final_metrics: dict[str, float] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "episodes": len(self.episode_returns),
+            "env_steps": self.env_steps,
+            "episode_returns": [float(r) for r in self.episode_returns],
+            "solved": self.episodes_to_target is not None,
+            "episodes_to_target": self.episodes_to_target,
+            "learning_curve": self.learning_curve,
+            "final_metrics": self.final_metrics,
+        }
+
+
+class MemberSnapshots:
+    """Frozen copies of single members' weights inside a batched agent.
+
+    Every tensor of ``agent.state_dict()`` has the members as its leading
+    dimension, so member ``k``'s weights are the slice ``[k]``.
+    """
+
+    def __init__(self, agent: Agent) -> None:
+        self.agent = agent
+        self.saved: dict[int, dict[str, Any]] = {}
+
+    def freeze(self, k: int) -> None:
+        self.saved[k] = {name: t[k].detach().clone() for name, t in self._member_tensors().items()}
+
+    def restore(self) -> None:
+        if not self.saved:
+            return
+        state = self.agent.state_dict()
+        for k, tensors in self.saved.items():
+            for name, value in tensors.items():
+                state[name][k] = value
+        self.agent.load_state_dict(state)
+
+    def _member_tensors(self) -> dict[str, Any]:
+        n = self.agent.n_members
+        return {
+            name: t for name, t in self.agent.state_dict().items() if hasattr(t, "shape") and t.dim() > 0 and t.shape[0] == n
+        }
+
+
+def _final_frames(obs: np.ndarray, labels: np.ndarray, info: dict[str, Any], done: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The true successor frames: for envs that just ended, the final frame, not the reset one."""
+    from resilbench.interference.wrappers import final_observation
+
+    next_frames, next_labels = obs.copy(), labels.copy()
+    if done.any():
+        final_obs, final_labels = final_observation(info, done)
+        next_frames[done] = final_obs
+        next_labels[done] = final_labels
+    return next_frames, next_labels
+
+
+def train(
+    agent: Agent,
+    uses_labels: bool,
+    env: Any,
+    seeds: list[int],
+    protocol: Protocol,
+    target: float | None,
+    frame_stack: int,
+    evaluate_fn: Callable[[], np.ndarray],
+    on_step: Callable[[int, dict[str, Any]], None] | None = None,
+) -> list[MemberLog]:
+    """Train ``agent``'s members on vector env ``env`` (one sub-env per member, same-step autoreset).
+
+    ``evaluate_fn()`` returns each member's mean evaluation return under the
+    training interference; it is called every ``protocol.eval_every_steps``.
+    """
+    n = agent.n_members
+    logs = [MemberLog() for _ in range(n)]
+    obs, info = env.reset(seed=seeds)
+    labels = np.asarray(info["interference_label"], dtype=np.int64)
+    history = History(n, frame_stack, obs.shape[1:], obs.dtype)
+    history.start(np.arange(n), obs, labels)
+    if hasattr(env, "attach"):
+        env.attach(AgentAttackTarget(agent, history))
+    agent.begin_episode(np.ones(n, dtype=bool))
+    snapshots = MemberSnapshots(agent)
+    episode_return = np.zeros(n)
+    active = np.ones(n, dtype=bool)
+    last_metrics: dict[str, np.ndarray] = {}
+    member_steps = np.zeros(n, dtype=np.int64)
+    step = 0
+
+    def stop(k: int, failure: str | None = None) -> None:
+        active[k] = False
+        logs[k].stopped = True
+        logs[k].failure = failure
+        logs[k].final_metrics = {name: float(v[k]) for name, v in last_metrics.items()}
+        snapshots.freeze(k)
+
+    while active.any():
+        states, state_labels = history.frames, history.labels
+        out = agent.act(states, state_labels if uses_labels else None, explore=True)
+        obs, reward, terminated, truncated, info = env.step(out.actions)
+        labels = np.asarray(info["interference_label"], dtype=np.int64)
+        done = np.logical_or(terminated, truncated)
+        next_frames, next_labels = _final_frames(obs, labels, info, done)
+        next_states, next_state_labels = history.successors(next_frames, next_labels)
+        metrics = agent.observe(states, state_labels, out.actions, reward, next_states, next_state_labels, terminated)
+
+        history.frames, history.labels = next_states, next_state_labels
+        if done.any():
+            history.start(np.flatnonzero(done), obs[done], labels[done])
+            agent.begin_episode(done)
+        episode_return += reward
+        step += 1
+
+        # Bookkeeping is vectorised over members; Python loops run only over the few that change state.
+        problems = _divergence(out.q_values, metrics, n)
+        last_metrics = {name: np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)) for name, v in metrics.items()}
+        for k in np.flatnonzero(active & (problems != "")):
+            stop(int(k), str(problems[k]))
+        member_steps += active
+        for k in np.flatnonzero(done & active):
+            logs[k].episode_returns.append(float(episode_return[k]))
+            if len(logs[k].episode_returns) >= protocol.max_train_episodes:
+                stop(int(k))
+        if protocol.max_train_steps is not None and step >= protocol.max_train_steps:
+            for k in np.flatnonzero(active):
+                stop(int(k))
+        episode_return[done] = 0.0
+
+        if step % protocol.eval_every_steps == 0 and active.any():
+            scores = evaluate_fn()
+            for k in np.flatnonzero(active):
+                logs[k].learning_curve.append(
+                    {"env_step": int(member_steps[k]), "episode": len(logs[k].episode_returns), "eval_return": float(scores[k])}
+                )
+                if target is not None and scores[k] >= target:
+                    logs[k].episodes_to_target = len(logs[k].episode_returns)
+                    stop(int(k))
+        if on_step is not None:
+            on_step(step, {"episodes": [len(log.episode_returns) for log in logs], "active": int(active.sum())})
+
+    snapshots.restore()
+    for k, log in enumerate(logs):
+        log.env_steps = int(member_steps[k])
+    return logs
+
+
+def _divergence(q_values: np.ndarray, metrics: dict[str, Any], n: int) -> np.ndarray:
+    """Per member, why its training diverged ("" where it did not)."""
+    problems = np.full(n, "", dtype=object)
+    q = np.asarray(q_values, dtype=np.float64).reshape(n, -1)
+    problems[np.abs(q).max(axis=1) > DIVERGENCE_LIMIT] = f"diverged: |Q| exceeded {DIVERGENCE_LIMIT:g}"
+    problems[~np.isfinite(q).all(axis=1)] = "diverged: non-finite Q-values"
+    for name, value in metrics.items():
+        finite = np.isfinite(np.broadcast_to(np.asarray(value, dtype=np.float64), (n,)))
+        problems[~finite] = f"diverged: non-finite {name}"
+    return problems

@@ -1,0 +1,140 @@
+"""Result files: provenance, atomic writes and schema validation.
+
+Every ``results.json`` is validated against ``leaderboards/schema/results.schema.json``
+(shipped inside the package as ``resilbench/schema/``) before it is written,
+and written atomically: a run killed midway leaves either the old file or the
+new one, never half of one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import platform
+import subprocess
+import tempfile
+from datetime import datetime, timezone
+from functools import cache
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from resilbench import __version__
+from resilbench.errors import ResilbenchError
+
+RESULTS_SCHEMA_VERSION = "1.0"
+LEADERBOARD_SCHEMA_VERSION = "1.0"
+
+
+class CorruptResultError(ResilbenchError):
+    """A result or leaderboard file that does not parse or does not match its schema."""
+
+
+@cache
+def load_schema(name: str) -> dict[str, Any]:
+    """``name`` is ``"results"`` or ``"leaderboard"``."""
+    text = resources.files("resilbench").joinpath("schema", f"{name}.schema.json").read_text()
+    return json.loads(text)
+
+
+def validate(document: dict[str, Any], name: str, where: str = "document") -> None:
+    """Raise :class:`CorruptResultError` (one line) unless ``document`` matches schema ``name``."""
+    import jsonschema
+
+    validator = jsonschema.Draft202012Validator(load_schema(name))
+    error = jsonschema.exceptions.best_match(validator.iter_errors(document))
+    if error is not None:
+        path = "/".join(str(p) for p in error.absolute_path) or "(root)"
+        raise CorruptResultError(f"{where} does not match the {name} schema at {path}: {error.message}")
+
+
+def write_json_atomic(path: str | Path, document: Any) -> Path:
+    """Write JSON to ``path`` through a temporary file in the same folder and ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(_finite(document), indent=2, sort_keys=False, allow_nan=False) + "\n"
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as handle:
+            handle.write(text)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def read_json(path: str | Path, schema: str | None = None) -> dict[str, Any]:
+    """Read a JSON file; a file that does not parse (or validate) is a one-line error."""
+    path = Path(path)
+    try:
+        document = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CorruptResultError(f"{path}: cannot read JSON ({exc})") from None
+    if schema is not None:
+        validate(document, schema, where=str(path))
+    return document
+
+
+def _finite(value: Any) -> Any:
+    """JSON has no NaN/inf: store them as null (the schema allows null where a number can be missing)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
+
+
+def config_hash(config: dict[str, Any]) -> str:
+    """A stable hash of a run's configuration (everything but the seeds)."""
+    canonical = json.dumps(config, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(canonical.encode()).hexdigest()[:16]
+
+
+@cache
+def git_commit() -> str | None:
+    """The commit of the resilbench checkout in use, with ``+dirty`` if it has changes; None outside git."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True, text=True, timeout=5, check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return commit + ("+dirty" if dirty else "") if commit else None
+
+
+def machine() -> dict[str, Any]:
+    import numpy
+    import torch
+
+    return {
+        "hostname_hash": hashlib.sha256(platform.node().encode()).hexdigest()[:12],
+        "platform": platform.platform(),
+        "processor": platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "python": platform.python_version(),
+        "numpy": numpy.__version__,
+        "torch": torch.__version__,
+        "torch_threads": torch.get_num_threads(),
+    }
+
+
+def provenance(distributions: dict[str, str]) -> dict[str, Any]:
+    return {
+        "resilbench_version": __version__,
+        "git_commit": git_commit(),
+        "plugins": [{"distribution": d, "version": v} for d, v in sorted(distributions.items())],
+        "machine": machine(),
+        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }

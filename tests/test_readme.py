@@ -1,0 +1,21 @@
+"""The README's two commands and CI agree."""
+
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).parent.parent
+
+
+def _commands():
+    return re.findall(r"```bash\n(python3 -m venv .*?)\n```", (ROOT / "README.md").read_text())
+
+
+def test_readme_has_the_two_commands():
+    setup_and_run, setup_and_test = _commands()[:2]
+    assert "torch==2.13.0" in setup_and_run and setup_and_run.rstrip().endswith("resilbench run")
+    assert "pytest" in setup_and_test
+
+
+def test_ci_runs_the_readme_test_command_verbatim():
+    ci = (ROOT / ".ci" / "run").read_text()
+    assert _commands()[1] in ci.splitlines()
