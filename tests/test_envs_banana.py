@@ -7,8 +7,8 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-from resilbench.envs import banana  # noqa: E402
-from resilbench.envs.banana import (  # noqa: E402
+from resilbench.envs import banana
+from resilbench.envs.banana import (
     AGENT_RADIUS,
     ARENA_HALF,
     BACKWARD,
@@ -138,7 +138,7 @@ def test_same_seed_same_layout_and_respawns():
     layout_c, _ = episode(8)
     assert layout_a == layout_b and layout_a != layout_c
     assert len(layout_a.yellow) == 15 and len(layout_a.blue) == 10
-    for (obs_a, r_a), (obs_b, r_b) in zip(trace_a, trace_b):
+    for (obs_a, r_a), (obs_b, r_b) in zip(trace_a, trace_b, strict=True):
         np.testing.assert_array_equal(obs_a, obs_b)
         assert r_a == r_b
 

@@ -90,8 +90,9 @@ def test_action_repeat_sums_rewards_and_stops_at_the_episode_end():
 
 
 def spec(action_space, **kwargs):
-    return EnvSpec(id="x-v0", entry_point="m:f", description="d", observation="vector",
-                   action_space=action_space, kwargs=kwargs)
+    return EnvSpec(
+        id="x-v0", entry_point="m:f", description="d", observation="vector", action_space=action_space, kwargs=kwargs
+    )
 
 
 def test_require_discrete_names_the_option():

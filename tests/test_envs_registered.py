@@ -27,11 +27,22 @@ def quiet_checker():
 def test_all_families_are_registered():
     ids = {s.id for s in SPECS}
     for expected in (
-        "cartpole-v0", "cartpole-v1", "lunarlander-v3", "pixel-cartpole-v0", "banana-v0",
-        "dmc/cartpole-swingup-v0", "dmc/cartpole-swingup-pixels-v0", "dmc/ball-in-cup-catch-pixels-v0",
-        "dmc/finger-spin-pixels-v0", "dmc/reacher-easy-pixels-v0", "dmc/cheetah-run-pixels-v0",
-        "dmc/walker-walk-pixels-v0", "mujoco/invertedpendulum-pixels-v0", "mujoco/halfcheetah-pixels-v0",
-        "pettingzoo/simple-spread-v0", "pettingzoo/pursuit-v0",
+        "cartpole-v0",
+        "cartpole-v1",
+        "lunarlander-v3",
+        "pixel-cartpole-v0",
+        "banana-v0",
+        "dmc/cartpole-swingup-v0",
+        "dmc/cartpole-swingup-pixels-v0",
+        "dmc/ball-in-cup-catch-pixels-v0",
+        "dmc/finger-spin-pixels-v0",
+        "dmc/reacher-easy-pixels-v0",
+        "dmc/cheetah-run-pixels-v0",
+        "dmc/walker-walk-pixels-v0",
+        "mujoco/invertedpendulum-pixels-v0",
+        "mujoco/halfcheetah-pixels-v0",
+        "pettingzoo/simple-spread-v0",
+        "pettingzoo/pursuit-v0",
     ):
         assert expected in ids
     assert get_plugins().envs.source("cartpole-v0") == "resilbench"

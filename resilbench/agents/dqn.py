@@ -48,8 +48,8 @@ from resilbench.errors import ConfigError
 # --------------------------------------------------------------------------- losses and targets
 
 
-def td_loss(td: Tensor, kind: str) -> Tensor:
-    """Elementwise loss of TD errors ``u = y - Q(s, a)``.
+def td_loss(q_taken: Tensor, target: Tensor, kind: str) -> Tensor:
+    """Elementwise loss of the TD errors ``u = y - Q(s, a)``.
 
     ``"huber"``: ``L_kappa(u)`` with ``kappa = 1`` (Sup-Eq. 1); ``"quantile_huber"``:
     ``rho_tau^kappa(u) = |tau - 1{u < 0}| L_kappa(u)`` (Sup-Eq. 2) at ``tau = 0.5``,
@@ -57,12 +57,13 @@ def td_loss(td: Tensor, kind: str) -> Tensor:
     median, so it equals ``L_kappa(u) / 2``; ``"mse"``: ``u^2`` (the DQN loss of appendix B).
     """
     if kind == "mse":
-        return td.square()
-    huber = F.huber_loss(td, torch.zeros_like(td), reduction="none", delta=1.0)
+        return F.mse_loss(q_taken, target, reduction="none")
+    huber = F.huber_loss(q_taken, target, reduction="none", delta=1.0)
     if kind == "huber":
         return huber
     tau = 0.5
-    return (tau - (td.detach() < 0).to(td.dtype)).abs() * huber
+    below = (target - q_taken).detach() < 0
+    return (tau - below.to(huber.dtype)).abs() * huber
 
 
 def bootstrap_target(
@@ -153,10 +154,10 @@ class QNetwork(nn.Module):
 
     def q(self, states: Tensor, idx: Tensor | None = None, label: Tensor | None = None) -> Tensor:
         """Q-values ``(S, B, A)``; ``label`` ``(S, B)`` is needed with ``label_input`` or ``two_heads``."""
-        x = self.encoder(states, idx)
+        x = self.encoder.forward(states, idx)
         if self.label_input:
             x = torch.cat([x, label[..., None]], dim=-1)
-        out = self.head(self.body(x, idx), idx)
+        out = self.head.forward(self.body.forward(x, idx), idx)
         if self.dueling:
             value, advantage = out[..., :1], out[..., 1:]
             return value + advantage - advantage.mean(dim=-1, keepdim=True)
@@ -225,11 +226,14 @@ class DQNAgent(Agent):
         self.target_model = copy.deepcopy(self.model).requires_grad_(False)
         self._params = list(self.model.parameters())
         self._target_params = list(self.target_model.parameters())
-        # fused Adam: 2415 vs 2051 gradient steps/s (foreach) for one CartPole member, 844 vs 775 for 64
-        self.optimizer = torch.optim.Adam(self._params, lr=self.config.lr, weight_decay=self.config.weight_decay, fused=True)
+        # Adam is elementwise, so each member's slice is updated as if alone (see DQNConfig.adam)
+        self.optimizer = torch.optim.Adam(
+            self._params, lr=self.config.lr, weight_decay=self.config.weight_decay, **{self.config.adam: True}
+        )
         self._noisy = noisy_layers(self.model), noisy_layers(self.target_model)
         self._noise_size = sum(layer.noise_size for layer in self._noisy[0])
         self.replay = self.build_replay()
+        self._needs_labels = self.uses_true_labels or bool(self.model.label_frames)
         self.streams = {name: MemberStreams(self.seeds, name) for name in ("explore", "replay", "noise", "labels")}
         #: env steps observed (the same for every member) and gradient steps taken
         self.steps = 0
@@ -338,13 +342,21 @@ class DQNAgent(Agent):
         return metrics
 
     def learn(self) -> dict[str, np.ndarray]:
-        """One gradient step for every member (see the module docstring); returns per-member metrics."""
+        """Sample each member's batch from its replay and take one gradient step (:meth:`update`)."""
+        return self.update(self.replay.sample(self.streams["replay"].uniform((self.config.batch_size,))))
+
+    def update(self, batch: Batch) -> dict[str, np.ndarray]:
+        """One gradient step for every member on ``batch`` (see the module docstring).
+
+        Returns per-member metrics computed before the step: ``losses/td`` (the
+        selected head's TD loss), ``losses/label`` (the label BCE, for agents that
+        train a predictor), ``charts/q_taken`` and ``charts/label_accuracy``.
+        """
         cfg = self.config
-        batch = self.replay.sample(self.streams["replay"].uniform((cfg.batch_size,)))
         states, next_states = self._tensor(batch.states), self._tensor(batch.next_states)
         actions = self._tensor(batch.actions)
         rewards, terminated = self._tensor(batch.rewards), self._tensor(batch.terminated)
-        labels = self._label_tensor(batch.labels)
+        labels = self._label_tensor(batch.labels) if self._needs_labels else None
         given, given_next = (labels, self._label_tensor(batch.next_labels)) if self.uses_true_labels else (None, None)
         if self._noise_size:  # independent noise for the online and the target network (Fortunato et al., Alg. 1)
             self._set_noise(0, self._fresh_noise())
@@ -356,8 +368,7 @@ class DQNAgent(Agent):
             q_next_target = self._forward(self.target_model, next_states, given_next).q
             q_next_online = self._forward(self.model, next_states, given_next).q if cfg.double else None
             target = bootstrap_target(rewards, terminated, q_next_target, cfg.gamma, q_next_online)
-        td = target - q_taken
-        per_sample = td_loss(td, cfg.loss)
+        per_sample = td_loss(q_taken, target, cfg.loss)
         if batch.weights is not None:
             per_sample = per_sample * self._tensor(batch.weights)
         loss_td = per_sample.mean(dim=1)
@@ -375,7 +386,8 @@ class DQNAgent(Agent):
                 scalars.append(loss_label)
                 names.append("losses/label")
 
-        self.optimizer.zero_grad(set_to_none=True)
+        for p in self._params:  # what zero_grad(set_to_none=True) does, without its overhead (17 vs 1 us)
+            p.grad = None
         loss.sum().backward()  # summed over members: member k's gradient is its own loss's
         self.optimizer.step()
         with torch.no_grad():
@@ -384,7 +396,7 @@ class DQNAgent(Agent):
         self._set_noise(1, None)
         self.updates += 1
         if isinstance(self.replay, PrioritizedReplay):
-            self.replay.update_priorities(batch.slots, td.detach().cpu().numpy())
+            self.replay.update_priorities(batch.slots, (target - q_taken).detach().cpu().numpy())
         values = torch.stack(scalars).detach().cpu().numpy()
         return dict(zip(names, values))
 

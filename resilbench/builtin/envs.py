@@ -22,40 +22,82 @@ from resilbench.registry import EnvSpec
 
 #: Env1, appendix B: two 32-unit layers, buffer 1e5, batch 32, gamma 0.99, tau 5e-3, lr 5e-4, weight decay 1e-4
 CARTPOLE_AGENT: Mapping[str, Any] = {
-    "hidden": (32, 32), "buffer_size": 100_000, "batch_size": 32, "gamma": 0.99,
-    "tau": 5e-3, "lr": 5e-4, "weight_decay": 1e-4, "encoder": "mlp",
+    "hidden": (32, 32),
+    "buffer_size": 100_000,
+    "batch_size": 32,
+    "gamma": 0.99,
+    "tau": 5e-3,
+    "lr": 5e-4,
+    "weight_decay": 1e-4,
+    "encoder": "mlp",
 }
 #: Env2, appendix B: three 64-unit layers, buffer 1e5, batch 32, gamma 0.99, tau 1e-3, lr 5e-4, weight decay 1e-4
 BANANA_AGENT: Mapping[str, Any] = {
-    "hidden": (64, 64, 64), "buffer_size": 100_000, "batch_size": 32, "gamma": 0.99,
-    "tau": 1e-3, "lr": 5e-4, "weight_decay": 1e-4, "encoder": "mlp",
+    "hidden": (64, 64, 64),
+    "buffer_size": 100_000,
+    "batch_size": 32,
+    "gamma": 0.99,
+    "tau": 1e-3,
+    "lr": 5e-4,
+    "weight_decay": 1e-4,
+    "encoder": "mlp",
 }
 #: Env3, appendix B: layers 32-32-64-64-16, buffer 5e5, batch 64, gamma 0.99, tau 1e-3, lr 5e-4
 #: (no weight decay is given for Env3: none is used)
 LUNAR_AGENT: Mapping[str, Any] = {
-    "hidden": (32, 32, 64, 64, 16), "buffer_size": 500_000, "batch_size": 64, "gamma": 0.99,
-    "tau": 1e-3, "lr": 5e-4, "weight_decay": 0.0, "encoder": "mlp",
+    "hidden": (32, 32, 64, 64, 16),
+    "buffer_size": 500_000,
+    "batch_size": 64,
+    "gamma": 0.99,
+    "tau": 1e-3,
+    "lr": 5e-4,
+    "weight_decay": 0.0,
+    "encoder": "mlp",
 }
 #: Env4, appendix B: conv encoder then 128-64-64, batch 32, gamma 0.99, tau 1e-3, lr 5e-4. The paper's
 #: buffer of 5e5 frames of 100x150 would need 7.5 GB per seed even storing each frame once: 5e4 here.
 PIXEL_CARTPOLE_AGENT: Mapping[str, Any] = {
-    "hidden": (128, 64, 64), "buffer_size": 50_000, "batch_size": 32, "gamma": 0.99,
-    "tau": 1e-3, "lr": 5e-4, "weight_decay": 0.0, "encoder": "conv",
+    "hidden": (128, 64, 64),
+    "buffer_size": 50_000,
+    "batch_size": 32,
+    "gamma": 0.99,
+    "tau": 1e-3,
+    "lr": 5e-4,
+    "weight_decay": 0.0,
+    "encoder": "conv",
 }
 #: continuous control from states (not in the paper): a wider MLP, as is usual for these tasks
 CONTROL_STATE_AGENT: Mapping[str, Any] = {
-    "hidden": (256, 256), "buffer_size": 100_000, "batch_size": 64, "gamma": 0.99,
-    "tau": 5e-3, "lr": 3e-4, "weight_decay": 0.0, "encoder": "mlp",
+    "hidden": (256, 256),
+    "buffer_size": 100_000,
+    "batch_size": 64,
+    "gamma": 0.99,
+    "tau": 5e-3,
+    "lr": 3e-4,
+    "weight_decay": 0.0,
+    "encoder": "mlp",
 }
 #: continuous control from 84x84 RGB pixels (not in the paper): the Env4 conv encoder, one 256-unit layer
 CONTROL_PIXEL_AGENT: Mapping[str, Any] = {
-    "hidden": (256,), "buffer_size": 50_000, "batch_size": 64, "gamma": 0.99,
-    "tau": 5e-3, "lr": 3e-4, "weight_decay": 0.0, "encoder": "conv",
+    "hidden": (256,),
+    "buffer_size": 50_000,
+    "batch_size": 64,
+    "gamma": 0.99,
+    "tau": 5e-3,
+    "lr": 3e-4,
+    "weight_decay": 0.0,
+    "encoder": "conv",
 }
 #: cooperative multi-agent tasks (not in the paper): one small MLP per agent
 MULTIAGENT_AGENT: Mapping[str, Any] = {
-    "hidden": (64, 64), "buffer_size": 100_000, "batch_size": 32, "gamma": 0.99,
-    "tau": 1e-3, "lr": 5e-4, "weight_decay": 0.0, "encoder": "mlp",
+    "hidden": (64, 64),
+    "buffer_size": 100_000,
+    "batch_size": 32,
+    "gamma": 0.99,
+    "tau": 1e-3,
+    "lr": 5e-4,
+    "weight_decay": 0.0,
+    "encoder": "mlp",
 }
 
 # -- calibration rollouts (random policy; see resilbench.interference.calibration) --
@@ -68,12 +110,20 @@ PIXEL_CALIBRATION: Mapping[str, int] = {"episodes": 5, "seed": 0}
 
 CARTPOLE_OBS = ("cart_position", "cart_velocity", "pole_angle", "pole_angular_velocity")
 LUNAR_OBS = (
-    "x", "y", "velocity_x", "velocity_y", "angle", "angular_velocity", "left_leg_contact", "right_leg_contact",
+    "x",
+    "y",
+    "velocity_x",
+    "velocity_y",
+    "angle",
+    "angular_velocity",
+    "left_leg_contact",
+    "right_leg_contact",
 )
 # Kept equal to resilbench.envs.banana.OBS_NAMES by a test (that module imports MuJoCo).
-BANANA_OBS = tuple(
-    f"ray{i}_{part}" for i in range(7) for part in ("yellow", "blue", "wall", "nothing", "distance")
-) + ("velocity_forward", "velocity_left")
+BANANA_OBS = tuple(f"ray{i}_{part}" for i in range(7) for part in ("yellow", "blue", "wall", "nothing", "distance")) + (
+    "velocity_forward",
+    "velocity_left",
+)
 
 
 def _names(*parts: tuple[str, int]) -> tuple[str, ...]:
@@ -96,11 +146,9 @@ DMC_TASKS: tuple[tuple[str, str, tuple[tuple[str, int], ...], str], ...] = (
 DMC_PIXEL_ACTION_REPEAT = {"cartpole": 8, "finger": 2, "walker": 2, "ball_in_cup": 4, "reacher": 4, "cheetah": 4}
 DMC_EPISODE = 1000  # control steps per episode in every suite task used here
 
-_DISCRETIZE_HELP = {"bins3": "3 values per action dimension", "axes": "centre and +-1 on each axis"}
-
 # Gymnasium MuJoCo tasks: (gym id, our name, discretisation, pixel action repeat, target).
-# Targets are Gymnasium's reward thresholds for these tasks; the pendulum falls within a few
-# steps of a wrong push, so its pixel variant acts every step.
+# Targets are Gymnasium's reward thresholds for these tasks; the pendulum's episode ends as soon
+# as the pole tilts past 0.2 rad, so its pixel variant acts every step.
 GYM_MUJOCO_TASKS: tuple[tuple[str, str, str, int, float], ...] = (
     ("InvertedPendulum-v5", "invertedpendulum", "bins3", 1, 950.0),
     ("HalfCheetah-v5", "halfcheetah", "axes", 4, 4800.0),
@@ -115,102 +163,190 @@ def _specs() -> list[EnvSpec]:
         EnvSpec(
             id="cartpole-v0",
             entry_point="resilbench.envs.classic:make",
-            description="The paper's Env1 (default): Gymnasium CartPole-v0, 4-d state, 200 steps, solved at 195",
-            observation="vector", action_space="discrete", target=195.0, frame_stack=4, max_episode_steps=200,
-            family="gymnasium", kwargs={"gym_id": "CartPole-v0"}, agent_defaults=CARTPOLE_AGENT,
-            calibration=VECTOR_CALIBRATION, obs_names=CARTPOLE_OBS,
+            description="The paper's Env1 (default): CartPole-v0, 200 steps, solved at 195",
+            observation="vector",
+            action_space="discrete",
+            target=195.0,
+            frame_stack=4,
+            max_episode_steps=200,
+            family="gymnasium",
+            kwargs={"gym_id": "CartPole-v0"},
+            agent_defaults=CARTPOLE_AGENT,
+            calibration=VECTOR_CALIBRATION,
+            obs_names=CARTPOLE_OBS,
         ),
         EnvSpec(
             id="cartpole-v1",
             entry_point="resilbench.envs.classic:make",
-            description="Gymnasium CartPole-v1: Env1 with 500-step episodes, solved at 475",
-            observation="vector", action_space="discrete", target=475.0, frame_stack=4, max_episode_steps=500,
-            family="gymnasium", kwargs={"gym_id": "CartPole-v1"}, agent_defaults=CARTPOLE_AGENT,
-            calibration=VECTOR_CALIBRATION, obs_names=CARTPOLE_OBS,
+            description="CartPole-v1: Env1 with 500-step episodes, solved at 475",
+            observation="vector",
+            action_space="discrete",
+            target=475.0,
+            frame_stack=4,
+            max_episode_steps=500,
+            family="gymnasium",
+            kwargs={"gym_id": "CartPole-v1"},
+            agent_defaults=CARTPOLE_AGENT,
+            calibration=VECTOR_CALIBRATION,
+            obs_names=CARTPOLE_OBS,
         ),
         EnvSpec(
             id="lunarlander-v3",
             entry_point="resilbench.envs.classic:make",
-            description="The paper's Env3: Gymnasium LunarLander-v3 (the paper's v2), 8-d state, 4 actions, solved at 200",
-            observation="vector", action_space="discrete", target=200.0, frame_stack=10, max_episode_steps=1000,
-            family="gymnasium", kwargs={"gym_id": "LunarLander-v3"}, agent_defaults=LUNAR_AGENT,
-            calibration=VECTOR_CALIBRATION, obs_names=LUNAR_OBS, extra="box2d", requires=("Box2D", "pygame"),
+            description="The paper's Env3: LunarLander-v3 (the paper used v2), solved at 200",
+            observation="vector",
+            action_space="discrete",
+            target=200.0,
+            frame_stack=10,
+            max_episode_steps=1000,
+            family="gymnasium",
+            kwargs={"gym_id": "LunarLander-v3"},
+            agent_defaults=LUNAR_AGENT,
+            calibration=VECTOR_CALIBRATION,
+            obs_names=LUNAR_OBS,
+            extra="box2d",
+            requires=("Box2D", "pygame"),
         ),
         EnvSpec(
             id="pixel-cartpole-v0",
             entry_point="resilbench.envs.pixel_cartpole:make",
-            description="The paper's Env4: CartPole-v0 from 100x150 grey frames of its 400x600 rendering",
-            observation="pixels", action_space="discrete", target=195.0, frame_stack=4, max_episode_steps=200,
-            family="gymnasium", kwargs={"gym_id": "CartPole-v0"}, agent_defaults=PIXEL_CARTPOLE_AGENT,
-            calibration=PIXEL_CALIBRATION, requires=("pygame",),
+            description="The paper's Env4: CartPole-v0 from 100x150 grey frames",
+            observation="pixels",
+            action_space="discrete",
+            target=195.0,
+            frame_stack=4,
+            max_episode_steps=200,
+            family="gymnasium",
+            kwargs={"gym_id": "CartPole-v0"},
+            agent_defaults=PIXEL_CARTPOLE_AGENT,
+            calibration=PIXEL_CALIBRATION,
+            requires=("pygame",),
         ),
         EnvSpec(
             id="banana-v0",
             entry_point="resilbench.envs.banana:make",
-            description="Substitute for the paper's Env2 (Unity Banana Collector) on MuJoCo: 37-d rays, 4 moves, 300 steps",
-            observation="vector", action_space="discrete", target=12.0, frame_stack=4, max_episode_steps=300,
-            family="mujoco", kwargs={"n_yellow": 15, "n_blue": 10}, agent_defaults=BANANA_AGENT,
-            calibration=VECTOR_CALIBRATION, obs_names=BANANA_OBS, extra="mujoco", requires=("mujoco",),
+            description="Substitute for the paper's Env2 (Unity bananas) on MuJoCo: 37-d rays",
+            observation="vector",
+            action_space="discrete",
+            target=12.0,
+            frame_stack=4,
+            max_episode_steps=300,
+            family="resilbench",
+            kwargs={"n_yellow": 15, "n_blue": 10},
+            agent_defaults=BANANA_AGENT,
+            calibration=VECTOR_CALIBRATION,
+            obs_names=BANANA_OBS,
+            extra="mujoco",
+            requires=("mujoco",),
         ),
     ]
     for domain, task, parts, scheme in DMC_TASKS:
         name = f"{domain}-{task}".replace("_", "-")
         repeat = DMC_PIXEL_ACTION_REPEAT[domain]
-        specs.append(EnvSpec(
-            id=f"dmc/{name}-v0",
-            entry_point="resilbench.envs.dmc:make",
-            description=f"dm-control {domain}/{task} from states, actions discretised ({scheme}: {_DISCRETIZE_HELP[scheme]})",
-            observation="vector", action_space="discrete", frame_stack=4, max_episode_steps=DMC_EPISODE,
-            family="dm_control", kwargs={"domain": domain, "task": task, "pixels": False, "discretize": scheme},
-            agent_defaults=CONTROL_STATE_AGENT, calibration=VECTOR_CALIBRATION, obs_names=_names(*parts),
-            extra="mujoco", requires=("mujoco", "dm_control"),
-        ))
-        specs.append(EnvSpec(
-            id=f"dmc/{name}-pixels-v0",
-            entry_point="resilbench.envs.dmc:make",
-            description=f"dm-control {domain}/{task} from 84x84 RGB, action repeat {repeat}, actions discretised ({scheme})",
-            observation="pixels", action_space="discrete", frame_stack=3, max_episode_steps=DMC_EPISODE // repeat,
-            family="dm_control",
-            kwargs={"domain": domain, "task": task, "pixels": True, "action_repeat": repeat, "discretize": scheme},
-            agent_defaults=CONTROL_PIXEL_AGENT, calibration=PIXEL_CALIBRATION,
-            extra="mujoco", requires=("mujoco", "dm_control"),
-        ))
+        specs.append(
+            EnvSpec(
+                id=f"dmc/{name}-v0",
+                entry_point="resilbench.envs.dmc:make",
+                description=f"dm-control {domain} {task} from states, {scheme} actions",
+                observation="vector",
+                action_space="discrete",
+                frame_stack=4,
+                max_episode_steps=DMC_EPISODE,
+                family="dm_control",
+                kwargs={"domain": domain, "task": task, "pixels": False, "discretize": scheme},
+                agent_defaults=CONTROL_STATE_AGENT,
+                calibration=VECTOR_CALIBRATION,
+                obs_names=_names(*parts),
+                extra="mujoco",
+                requires=("mujoco", "dm_control"),
+            )
+        )
+        specs.append(
+            EnvSpec(
+                id=f"dmc/{name}-pixels-v0",
+                entry_point="resilbench.envs.dmc:make",
+                description=f"dm-control {domain} {task} from 84x84 pixels, {scheme} actions, repeat {repeat}",
+                observation="pixels",
+                action_space="discrete",
+                frame_stack=3,
+                max_episode_steps=DMC_EPISODE // repeat,
+                family="dm_control",
+                kwargs={"domain": domain, "task": task, "pixels": True, "action_repeat": repeat, "discretize": scheme},
+                agent_defaults=CONTROL_PIXEL_AGENT,
+                calibration=PIXEL_CALIBRATION,
+                extra="mujoco",
+                requires=("mujoco", "dm_control"),
+            )
+        )
     for gym_id, name, scheme, repeat, target in GYM_MUJOCO_TASKS:
-        specs.append(EnvSpec(
-            id=f"mujoco/{name}-v0",
-            entry_point="resilbench.envs.gym_mujoco:make",
-            description=f"Gymnasium {gym_id} from states, actions discretised ({scheme}: {_DISCRETIZE_HELP[scheme]})",
-            observation="vector", action_space="discrete", target=target, frame_stack=4, max_episode_steps=1000,
-            family="mujoco", kwargs={"gym_id": gym_id, "pixels": False, "discretize": scheme},
-            agent_defaults=CONTROL_STATE_AGENT, calibration=VECTOR_CALIBRATION, obs_names=GYM_MUJOCO_OBS.get(name, ()),
-            extra="mujoco", requires=("mujoco", "imageio"),
-        ))
-        specs.append(EnvSpec(
-            id=f"mujoco/{name}-pixels-v0",
-            entry_point="resilbench.envs.gym_mujoco:make",
-            description=f"Gymnasium {gym_id} from 84x84 RGB, action repeat {repeat}, actions discretised ({scheme})",
-            observation="pixels", action_space="discrete", target=target, frame_stack=3,
-            max_episode_steps=1000 // repeat, family="mujoco",
-            kwargs={"gym_id": gym_id, "pixels": True, "action_repeat": repeat, "discretize": scheme},
-            agent_defaults=CONTROL_PIXEL_AGENT, calibration=PIXEL_CALIBRATION,
-            extra="mujoco", requires=("mujoco", "imageio"),
-        ))
+        specs.append(
+            EnvSpec(
+                id=f"mujoco/{name}-v0",
+                entry_point="resilbench.envs.gym_mujoco:make",
+                description=f"Gymnasium {gym_id} from states, {scheme} actions",
+                observation="vector",
+                action_space="discrete",
+                target=target,
+                frame_stack=4,
+                max_episode_steps=1000,
+                family="mujoco",
+                kwargs={"gym_id": gym_id, "pixels": False, "discretize": scheme},
+                agent_defaults=CONTROL_STATE_AGENT,
+                calibration=VECTOR_CALIBRATION,
+                obs_names=GYM_MUJOCO_OBS.get(name, ()),
+                extra="mujoco",
+                requires=("mujoco", "imageio"),
+            )
+        )
+        specs.append(
+            EnvSpec(
+                id=f"mujoco/{name}-pixels-v0",
+                entry_point="resilbench.envs.gym_mujoco:make",
+                description=f"Gymnasium {gym_id} from 84x84 pixels, {scheme} actions"
+                + (f", repeat {repeat}" if repeat > 1 else ""),
+                observation="pixels",
+                action_space="discrete",
+                target=target,
+                frame_stack=3,
+                max_episode_steps=1000 // repeat,
+                family="mujoco",
+                kwargs={"gym_id": gym_id, "pixels": True, "action_repeat": repeat, "discretize": scheme},
+                agent_defaults=CONTROL_PIXEL_AGENT,
+                calibration=PIXEL_CALIBRATION,
+                extra="mujoco",
+                requires=("mujoco", "imageio"),
+            )
+        )
     specs += [
         EnvSpec(
             id="pettingzoo/simple-spread-v0",
             entry_point="resilbench.envs.multiagent:make_simple_spread",
-            description="PettingZoo MPE simple_spread_v3: 3 agents cover 3 landmarks, 18-d vectors, 5 moves, 25 steps",
-            observation="multi-agent", action_space="discrete", frame_stack=4, max_episode_steps=25,
-            family="pettingzoo", kwargs={"N": 3, "max_cycles": 25}, agent_defaults=MULTIAGENT_AGENT,
-            calibration=VECTOR_CALIBRATION, extra="pettingzoo", requires=("pettingzoo", "mpe2"),
+            description="MPE simple_spread_v3: 3 agents cover 3 landmarks",
+            observation="multi-agent",
+            action_space="discrete",
+            frame_stack=4,
+            max_episode_steps=25,
+            family="pettingzoo",
+            kwargs={"N": 3, "max_cycles": 25},
+            agent_defaults=MULTIAGENT_AGENT,
+            calibration=VECTOR_CALIBRATION,
+            extra="pettingzoo",
+            requires=("pettingzoo", "mpe2"),
         ),
         EnvSpec(
             id="pettingzoo/pursuit-v0",
             entry_point="resilbench.envs.multiagent:make_pursuit",
-            description="PettingZoo SISL pursuit_v5: 8 pursuers catch 30 evaders, 7x7x3 local grids, 5 moves, 500 steps",
-            observation="multi-agent", action_space="discrete", frame_stack=4, max_episode_steps=500,
-            family="pettingzoo", kwargs={"max_cycles": 500}, agent_defaults=MULTIAGENT_AGENT,
-            calibration={"episodes": 2, "seed": 0}, extra="pettingzoo", requires=("pettingzoo", "pygame"),
+            description="SISL pursuit-v5: 8 pursuers surround 30 evaders on a grid",
+            observation="multi-agent",
+            action_space="discrete",
+            frame_stack=4,
+            max_episode_steps=500,
+            family="pettingzoo",
+            kwargs={"max_cycles": 500},
+            agent_defaults=MULTIAGENT_AGENT,
+            calibration={"episodes": 2, "seed": 0},
+            extra="pettingzoo",
+            requires=("pettingzoo", "pygame"),
         ),
     ]
     return specs

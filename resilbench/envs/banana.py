@@ -41,13 +41,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
-
-from resilbench.envs.mujoco_render import apply_fast_render_settings  # noqa: I001  (must precede mujoco: picks the GL backend)
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import mujoco
 import numpy as np
+
+from resilbench.envs.mujoco_render import apply_fast_render_settings
 
 #: ray directions relative to the heading, degrees, counter-clockwise (left) positive; left to right
 RAY_ANGLES_DEG = (70.0, 45.0, 20.0, 0.0, -20.0, -45.0, -70.0)
@@ -71,9 +71,10 @@ EPISODE_STEPS = 300
 
 FORWARD, BACKWARD, LEFT, RIGHT = range(4)
 
-OBS_NAMES = tuple(
-    f"ray{i}_{part}" for i in range(len(RAY_ANGLES_DEG)) for part in (*RAY_CLASSES, "distance")
-) + ("velocity_forward", "velocity_left")
+OBS_NAMES = tuple(f"ray{i}_{part}" for i in range(len(RAY_ANGLES_DEG)) for part in (*RAY_CLASSES, "distance")) + (
+    "velocity_forward",
+    "velocity_left",
+)
 
 # Geom groups: everything visible is in group 0; the grown, invisible copies
 # that rays see are in one group per ray class.
@@ -94,14 +95,16 @@ def arena_xml(n_yellow: int, n_blue: int) -> str:
     """The MJCF of the arena: floor, four walls, the agent and ``n_yellow + n_blue`` banana mocap bodies."""
     h, t, r = ARENA_HALF, 0.25, CAST_RADIUS
 
-    def wall(name: str, face: float, ray_only: bool) -> str:
-        # A box of half-thickness t whose inner face lies at distance `face` from the centre.
-        x, y = {"east": (face + t, 0.0), "west": (-face - t, 0.0), "north": (0.0, face + t), "south": (0.0, -face - t)}[name]
-        sx, sy = (t, h + 2 * t) if name in ("east", "west") else (h + 2 * t, t)
-        look = f'group="{_GROUP_WALL}" rgba="{_RAY_RGBA}"' if ray_only else f'group="{_GROUP_VISIBLE}" material="wall"'
+    def wall(dx: int, dy: int, face: float, look: str) -> str:
+        # A box of half-thickness t on side (dx, dy) whose inner face is `face` from the centre.
+        x, y = (face + t) * dx, (face + t) * dy
+        sx, sy = (t, h + 2 * t) if dx else (h + 2 * t, t)
         return f'    <geom type="box" size="{sx} {sy} 0.5" pos="{x} {y} 0.5" {look} contype="0" conaffinity="0"/>'
 
-    walls = "\n".join(wall(name, face, ray_only) for name in ("east", "west", "north", "south") for face, ray_only in ((h, False), (h - r, True)))
+    visible = f'group="{_GROUP_VISIBLE}" material="wall"'
+    ray_only = f'group="{_GROUP_WALL}" rgba="{_RAY_RGBA}"'
+    sides = ((1, 0), (-1, 0), (0, 1), (0, -1))
+    walls = "\n".join(wall(dx, dy, face, look) for dx, dy in sides for face, look in ((h, visible), (h - r, ray_only)))
     bananas = "\n".join(
         f'    <body name="{colour}_{i}" mocap="true" pos="{_PARKED[0]} {_PARKED[1]} {_PARKED[2]}">'
         f'<geom type="sphere" size="{BANANA_RADIUS}" group="{_GROUP_VISIBLE}" material="{colour}" contype="0" conaffinity="0"/>'
@@ -154,7 +157,7 @@ class Layout:
 class BananaCollector(gym.Env):
     """Collect yellow bananas (+1), avoid blue ones (-1), from 7 rays and the agent's velocity."""
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, n_yellow: int = 15, n_blue: int = 10, render_mode: str | None = None) -> None:
         if n_yellow < 0 or n_blue < 0:
@@ -168,7 +171,11 @@ class BananaCollector(gym.Env):
         self._agent_body = self.model.body("agent").id
         # mocap index of each banana body, yellow first
         self._banana_mocap = np.array(
-            [self.model.body_mocapid[self.model.body(f"{c}_{i}").id] for c, n in (("yellow", n_yellow), ("blue", n_blue)) for i in range(n)],
+            [
+                self.model.body_mocapid[self.model.body(f"{c}_{i}").id]
+                for c, n in (("yellow", n_yellow), ("blue", n_blue))
+                for i in range(n)
+            ],
             dtype=int,
         )
         self._agent_mocap = self.model.body_mocapid[self._agent_body]
@@ -198,7 +205,9 @@ class BananaCollector(gym.Env):
 
     # -- episode ---------------------------------------------------------------
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         """Start an episode from a seeded random layout, or from ``options["layout"]`` (a :class:`Layout`)."""
         super().reset(seed=seed)
         layout = (options or {}).get("layout")
@@ -294,8 +303,16 @@ class BananaCollector(gym.Env):
     @property
     def layout(self) -> Layout:
         """The current positions (a copy)."""
-        yellow = [tuple(map(float, p)) for p, a in zip(self._bananas[: self.n_yellow], self._active[: self.n_yellow]) if a]
-        blue = [tuple(map(float, p)) for p, a in zip(self._bananas[self.n_yellow :], self._active[self.n_yellow :]) if a]
+        yellow = [
+            tuple(map(float, p))
+            for p, a in zip(self._bananas[: self.n_yellow], self._active[: self.n_yellow], strict=True)
+            if a
+        ]
+        blue = [
+            tuple(map(float, p))
+            for p, a in zip(self._bananas[self.n_yellow :], self._active[self.n_yellow :], strict=True)
+            if a
+        ]
         return Layout(agent=(float(self._pos[0]), float(self._pos[1])), heading=self._heading, yellow=yellow, blue=blue)
 
     # -- perception ------------------------------------------------------------
@@ -316,8 +333,18 @@ class BananaCollector(gym.Env):
         self._ray_vec[:, 1] = np.sin(angles)
         origin = np.array([self._pos[0], self._pos[1], _HEIGHT])
         mujoco.mj_multiRay(
-            self.model, self.data, origin, self._ray_vec.ravel(), _RAY_GROUPS, 1, self._agent_body,
-            self._ray_geom, self._ray_dist, None, len(RAY_ANGLES_DEG), RAY_LENGTH,
+            self.model,
+            self.data,
+            origin,
+            self._ray_vec.ravel(),
+            _RAY_GROUPS,
+            1,
+            self._agent_body,
+            self._ray_geom,
+            self._ray_dist,
+            None,
+            len(RAY_ANGLES_DEG),
+            RAY_LENGTH,
         )
         # The cutoff only prunes by bounding volume: hits beyond RAY_LENGTH still come back.
         seen = (self._ray_geom >= 0) & (self._ray_dist <= RAY_LENGTH)
@@ -353,6 +380,8 @@ class BananaCollector(gym.Env):
             self._renderer = None
 
 
-def make(n_yellow: int = 15, n_blue: int = 10, max_episode_steps: int = EPISODE_STEPS, render_mode: str | None = None) -> gym.Env:
+def make(
+    n_yellow: int = 15, n_blue: int = 10, max_episode_steps: int = EPISODE_STEPS, render_mode: str | None = None
+) -> gym.Env:
     """The banana collector with its 300-step time limit."""
     return gym.wrappers.TimeLimit(BananaCollector(n_yellow, n_blue, render_mode=render_mode), max_episode_steps)

@@ -37,7 +37,9 @@ if TYPE_CHECKING:
 MAX_ACTIONS = 1024
 
 _BINS = re.compile(r"^bins(\d+)$")
-_SCHEMES_HELP = "'binsK' (K >= 2 values per action dimension, e.g. 'bins3'), 'axes' (centre and +-1 on each axis) or None"
+_SCHEMES_HELP = (
+    "'binsK' (K >= 2 values per action dimension, e.g. 'bins3'), 'axes' (centre and +-1 on each axis) or None"
+)
 
 
 def action_table(scheme: str, space: gym.spaces.Box) -> np.ndarray:

@@ -20,8 +20,6 @@ from __future__ import annotations
 
 from typing import Any
 
-from resilbench.envs.mujoco_render import apply_fast_render_settings  # noqa: I001  (must precede dm_control: picks the GL backend)
-
 import gymnasium as gym
 import numpy as np
 from dm_control import suite
@@ -29,8 +27,10 @@ from dm_control.mujoco import Camera
 
 from resilbench.envs.action_repeat import ActionRepeat
 from resilbench.envs.discretize import discretize as discretize_actions
+from resilbench.envs.mujoco_render import apply_fast_render_settings
 from resilbench.envs.pixels import RenderObservation
 from resilbench.errors import ConfigError
+
 
 class DMCEnv(gym.Env):
     """One dm-control suite task with a flat float32 state observation and a Box action space."""
@@ -53,6 +53,7 @@ class DMCEnv(gym.Env):
         self.render_size = tuple(render_size)
         self.camera_id = camera_id
         self._camera: Camera | None = None
+        self._closed = False
         # The task keeps this RandomState and draws every initial state from it;
         # reset(seed=...) reseeds it in place.
         self._task_random = np.random.RandomState()
@@ -74,7 +75,9 @@ class DMCEnv(gym.Env):
     def _flatten(self, observation: dict[str, np.ndarray]) -> np.ndarray:
         return np.concatenate([np.asarray(observation[k], dtype=np.float32).ravel() for k in self._keys])
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         if seed is not None:
             self._task_random.seed(int(self.np_random.integers(2**31)))
@@ -96,13 +99,15 @@ class DMCEnv(gym.Env):
             # scene for every frame, which halves the frame rate at 84x84.
             height, width = self.render_size
             self._camera = Camera(self._env.physics, height=height, width=width, camera_id=self.camera_id)
-        return self._camera.render()
+        return self._camera.render().copy()  # the camera reads every frame into one buffer
 
     def close(self) -> None:
         if self._camera is not None:
             self._camera.scene.free()
             self._camera = None
-        self._env.physics.free()
+        if not self._closed:  # closing twice is allowed, freeing twice is not
+            self._env.physics.free()
+            self._closed = True
 
 
 def make(
@@ -120,7 +125,9 @@ def make(
     The registered pixel variants set ``action_repeat`` per domain (see
     ``resilbench/builtin/envs.py``); ``discretize=None`` keeps the continuous actions.
     """
-    env: gym.Env = DMCEnv(domain, task, render_mode="rgb_array" if pixels else None, render_size=(size, size), camera_id=camera_id)
+    env: gym.Env = DMCEnv(
+        domain, task, render_mode="rgb_array" if pixels else None, render_size=(size, size), camera_id=camera_id
+    )
     env = discretize_actions(env, discretize)
     if action_repeat != 1:
         env = ActionRepeat(env, action_repeat)

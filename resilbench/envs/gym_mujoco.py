@@ -11,14 +11,13 @@ optionally repeated (:class:`resilbench.envs.action_repeat.ActionRepeat`).
 
 from __future__ import annotations
 
-from resilbench.envs.mujoco_render import apply_fast_render_settings  # noqa: I001  (must precede mujoco: picks the GL backend)
-
 import gymnasium as gym
 import numpy as np
 
 from resilbench.envs.action_repeat import ActionRepeat
 from resilbench.envs.classic import make as make_gymnasium
 from resilbench.envs.discretize import discretize as discretize_actions
+from resilbench.envs.mujoco_render import apply_fast_render_settings
 from resilbench.envs.pixels import RenderObservation
 
 

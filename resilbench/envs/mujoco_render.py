@@ -1,21 +1,12 @@
-"""Headless, fast MuJoCo rendering: the OpenGL backend choice and the cheap visual settings.
+"""Fast MuJoCo rendering on a CPU: the visual settings that software rendering cannot afford.
 
-Importing this module picks the EGL backend on Linux unless ``MUJOCO_GL`` is
-already set, so it must be imported before ``mujoco`` or ``dm_control``: both
-read the variable when their rendering modules load. EGL renders without a
-display, on a GPU or through Mesa's software rasteriser; without a choice,
-MuJoCo tries GLFW, which needs a display and crashes on a headless machine.
-macOS and Windows keep MuJoCo's own default (they have no EGL).
+The headless OpenGL backend itself is chosen when :mod:`resilbench.envs` is
+imported (EGL on Linux, unless ``MUJOCO_GL`` is set).
 """
 
 from __future__ import annotations
 
-import os
-import sys
 from typing import Any
-
-if sys.platform.startswith("linux"):
-    os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 def apply_fast_render_settings(model: Any) -> None:

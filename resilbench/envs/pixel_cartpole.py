@@ -7,24 +7,15 @@ for an integer factor), and each observation is one ``(100, 150)`` uint8
 frame; stacking is the harness's job. Dynamics, actions, rewards and the
 200-step limit are those of ``CartPole-v0``, as the paper's main text says
 ("identical to the Cartpole-v0 of the vector version"; its appendix names v1).
+pygame draws the frames off screen: no display is needed.
 """
 
 from __future__ import annotations
-
-import os
-import sys
 
 import gymnasium as gym
 
 from resilbench.envs.classic import make as make_gymnasium
 from resilbench.envs.pixels import RenderObservation
-
-# pygame draws CartPole into an off-screen surface, but pygame.init() still
-# probes for a display and complains on a headless machine; the dummy video
-# driver avoids that. Only when there is no display, so that a desktop user's
-# own pygame windows keep working.
-if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 
 #: CartPole's renderer draws (400, 600) frames; 4x4 blocks give the paper's 100x150
 RENDER_SIZE = (400, 600)

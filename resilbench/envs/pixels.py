@@ -96,7 +96,9 @@ class FramePreprocessor:
             grey = rgb_to_grey(rgb, work=self._grey_work)
             return block_mean(grey, self.shrink, work=self._shrink_work) if self.shrink > 1 else grey
         if self.shrink > 1:
-            planes = [block_mean(np.ascontiguousarray(rgb[..., c]), self.shrink, work=self._shrink_work) for c in range(3)]
+            planes = [
+                block_mean(np.ascontiguousarray(rgb[..., c]), self.shrink, work=self._shrink_work) for c in range(3)
+            ]
             return np.stack(planes, axis=-1)
         return rgb.copy()  # renderers may hand out the same buffer every frame
 
@@ -111,7 +113,9 @@ class RenderObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs)
 
     def __init__(self, env: gym.Env, frame_size: tuple[int, int], *, grey: bool = False, shrink: int = 1) -> None:
         if env.render_mode != "rgb_array":
-            raise ValueError(f"RenderObservation needs an env made with render_mode='rgb_array', got {env.render_mode!r}")
+            raise ValueError(
+                f"RenderObservation needs an env made with render_mode='rgb_array', got {env.render_mode!r}"
+            )
         gym.utils.RecordConstructorArgs.__init__(self, frame_size=tuple(frame_size), grey=grey, shrink=shrink)
         gym.ObservationWrapper.__init__(self, env)
         self.preprocess = FramePreprocessor(tuple(frame_size), grey=grey, shrink=shrink)

@@ -106,6 +106,10 @@ def configure(
     """Resolve a type, a schedule and their options (see module docs)."""
     options = dict(options or {})
     defaults = dict(defaults or {})
+    if "schedule" in options:
+        if schedule is not None:
+            raise ConfigError("schedule given twice")
+        schedule = options.pop("schedule")
     if interference is None:
         given = [*options, *(["level"] if level is not None else []), *(["schedule"] if schedule is not None else [])]
         if given:

@@ -62,11 +62,37 @@ def fresh_seed() -> int:
     return int(np.random.SeedSequence().entropy)  # type: ignore[arg-type]
 
 
-def episode_generators(base: int | tuple[int, ...], episode: int) -> tuple[np.random.Generator, ...]:
-    """The (schedule, type, noise) generators of one episode (see module docs)."""
-    entropy = list(base) if isinstance(base, tuple) else base
-    root = np.random.SeedSequence(entropy, spawn_key=(STREAM_KEY, episode))
-    return tuple(np.random.default_rng(s) for s in root.spawn(3))
+class EpisodeStreams:
+    """The three generators of one episode (schedule, mixture type, noise; see module docs).
+
+    Generators are made on first use: most episodes of most types never
+    touch the type or noise stream, and making one costs ~10 us.
+    """
+
+    __slots__ = ("_rngs", "_seqs")
+
+    def __init__(self, base: int | tuple[int, ...], episode: int) -> None:
+        entropy = list(base) if isinstance(base, tuple) else base
+        self._seqs = np.random.SeedSequence(entropy, spawn_key=(STREAM_KEY, episode)).spawn(3)
+        self._rngs: list[np.random.Generator | None] = [None, None, None]
+
+    def _get(self, i: int) -> np.random.Generator:
+        rng = self._rngs[i]
+        if rng is None:
+            rng = self._rngs[i] = np.random.Generator(np.random.PCG64(self._seqs[i]))
+        return rng
+
+    @property
+    def schedule(self) -> np.random.Generator:
+        return self._get(0)
+
+    @property
+    def type(self) -> np.random.Generator:
+        return self._get(1)
+
+    @property
+    def noise(self) -> np.random.Generator:
+        return self._get(2)
 
 
 @dataclass
@@ -133,8 +159,7 @@ class InterferenceProcess:
         self._episode = np.full(n_envs, -1, dtype=np.int64)
         self._pending: list[int | tuple[int, ...] | None] = [None] * n_envs
         self._runs: list[Any] = [None] * n_envs
-        self._type_rng: list[np.random.Generator | None] = [None] * n_envs
-        self._noise_rng: list[np.random.Generator | None] = [None] * n_envs
+        self._streams: list[EpisodeStreams | None] = [None] * n_envs
         self._prev = np.zeros((n_envs, *space.shape), dtype=np.float64)
         self._has_prev = np.zeros(n_envs, dtype=bool)
         self._started = np.zeros(n_envs, dtype=bool)
@@ -185,9 +210,8 @@ class InterferenceProcess:
             self._base[j], self._episode[j], self._pending[j] = pending, 0, None
         else:
             self._episode[j] += 1
-        sched_rng, type_rng, noise_rng = episode_generators(self._base[j], int(self._episode[j]))
-        self._runs[j] = self.schedule.start(sched_rng, int(self._episode[j])) if self.schedule else None
-        self._type_rng[j], self._noise_rng[j] = type_rng, noise_rng
+        streams = self._streams[j] = EpisodeStreams(self._base[j], int(self._episode[j]))
+        self._runs[j] = self.schedule.start(streams.schedule, int(self._episode[j])) if self.schedule else None
         self._has_prev[j] = False
         self._started[j] = True
         if self._records is not None:
@@ -206,24 +230,26 @@ class InterferenceProcess:
         if frames.shape != (k, *self.space.shape):
             raise ResilbenchError(f"expected frames of shape {(k, *self.space.shape)}, got {frames.shape}")
 
+        # A frame has a previous frame unless it starts an episode; an env's final frame
+        # (listed before its reset frame) still sees its own episode's last frame.
+        first |= ~self._started[env_index]
+        previous = self._prev[env_index]
+        has_previous = self._has_prev[env_index] & ~first
+
         chosen = np.full(k, -1, dtype=np.int64)  # component index per frame, -1 = clean
-        previous = np.zeros((k, *self.space.shape), dtype=np.float64)
-        has_previous = np.zeros(k, dtype=bool)
-        rngs: list[np.random.Generator] = []
-        for i in range(k):
-            j = int(env_index[i])
-            if first[i] or not self._started[j]:
+        streams: list[EpisodeStreams] = []
+        episode_records: list[list[int]] = []  # where each frame's label is recorded
+        for i, (j, starts) in enumerate(zip(env_index.tolist(), first.tolist(), strict=True)):
+            if starts:
                 self._start_episode(j)
-                first[i] = True
-            if self._has_prev[j]:
-                has_previous[i] = True
-                previous[i] = self._prev[j]
-            rngs.append(self._noise_rng[j])  # type: ignore[arg-type]
+            streams.append(self._streams[j])  # type: ignore[arg-type]
+            if self._records is not None:
+                episode_records.append(self._records[j][-1])
             if not self.components:
                 continue
             interfered = self._runs[j].next()
             # The type is drawn on every frame, so type draws stay aligned with time steps.
-            component = self.mixture.draw(self._type_rng[j]) if self.mixture is not None else 0
+            component = self.mixture.draw(self._streams[j].type) if self.mixture is not None else 0  # type: ignore[union-attr]
             if interfered:
                 chosen[i] = component
 
@@ -235,23 +261,24 @@ class InterferenceProcess:
             idx = np.flatnonzero(chosen == c)
             if idx.size == 0:
                 continue
-            batch = self._batch(idx, x, env_index, first, previous, has_previous, rngs)
+            batch = self._batch(idx, x, env_index, first, previous, has_previous, streams)
             ok = component.applicable(batch)
             if not ok.all():
                 idx = idx[ok]
                 if idx.size == 0:
                     continue
-                batch = self._batch(idx, x, env_index, first, previous, has_previous, rngs)
+                batch = self._batch(idx, x, env_index, first, previous, has_previous, streams)
             obs[idx] = self.space.finish(component.corrupt(batch))
             labels[idx] = c + 1
             types[idx] = component.type_id
 
-        for i in range(k):  # in order, so a reset frame replaces its env's final frame
-            j = int(env_index[i])
-            self._prev[j] = obs[i]
-            self._has_prev[j] = True
-            if self._records is not None:
-                self._records[j][-1].append(int(labels[i]))
+        # Each env's last frame in the call (its reset frame, if it has two) is what it shows next.
+        reversed_first = np.unique(env_index[::-1], return_index=True)[1]
+        last = k - 1 - reversed_first
+        self._prev[env_index[last]] = obs[last]
+        self._has_prev[env_index[last]] = True
+        for record, label in zip(episode_records, labels.tolist(), strict=False):
+            record.append(label)
         return Corruption(obs=obs, clean=frames.copy(), labels=labels, types=types)
 
     def _batch(
@@ -262,7 +289,7 @@ class InterferenceProcess:
         first: np.ndarray,
         previous: np.ndarray,
         has_previous: np.ndarray,
-        rngs: list[np.random.Generator],
+        streams: list[EpisodeStreams],
     ) -> Batch:
         return Batch(
             frames=x[idx],
@@ -270,7 +297,7 @@ class InterferenceProcess:
             first=first[idx],
             previous=previous[idx],
             has_previous=has_previous[idx],
-            rngs=[rngs[i] for i in idx],
+            rngs=[streams[i].noise for i in idx],
             space=self.space,
             calibration=self.calibration,
             target=self._target,

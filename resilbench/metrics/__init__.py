@@ -12,14 +12,14 @@
   :func:`median`, :func:`mean`, :func:`probability_of_improvement`,
   :func:`probability_of_improvement_estimate`, :func:`stratified_bootstrap`.
 
-Names are imported on first use, so ``import resilbench.metrics`` loads
-neither torch nor scipy.
+Names are imported from their modules (``resilbench.metrics.clever_q``, ...)
+on first use, so ``import resilbench.metrics`` loads neither torch nor scipy.
 """
 
 from __future__ import annotations
 
 import importlib
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 _EXPORTS = {
     "Estimate": "intervals",
@@ -54,32 +54,6 @@ _EXPORTS = {
 }
 
 __all__ = sorted(_EXPORTS)
-
-if TYPE_CHECKING:
-    from resilbench.metrics.ac_rate import ACRate, ac_rate, greedy_actions
-    from resilbench.metrics.aggregate import (
-        aggregate_estimates,
-        iqm,
-        mean,
-        median,
-        probability_of_improvement,
-        probability_of_improvement_estimate,
-        stratified_bootstrap,
-    )
-    from resilbench.metrics.clever_q import CleverQResult, clever_q
-    from resilbench.metrics.intervals import Estimate, mean_interval
-    from resilbench.metrics.label_accuracy import LabelAccuracy, label_accuracy
-    from resilbench.metrics.returns import (
-        LearningCurve,
-        episodes_to_target,
-        learning_curve,
-        mean_return,
-        mean_return_by_condition,
-        moving_average,
-        steps_to_target,
-    )
-    from resilbench.metrics.significance import SignificanceTest, significance_test
-    from resilbench.metrics.treatment import RefutationReport, TreatmentEffects, refute_ate, treatment_effects
 
 
 def __getattr__(name: str) -> Any:

@@ -80,9 +80,7 @@ def percentile_interval(boot: np.ndarray, confidence: float) -> tuple[float, flo
     return float(low), float(high)
 
 
-def bootstrap(
-    values: np.ndarray, statistic: Callable[[np.ndarray], np.ndarray], *, reps: int, seed: int
-) -> np.ndarray:
+def bootstrap(values: np.ndarray, statistic: Callable[[np.ndarray], np.ndarray], *, reps: int, seed: int) -> np.ndarray:
     """``reps`` bootstrap replicates of ``statistic`` over the rows of ``values``.
 
     ``statistic`` maps an array ``(reps, n, ...)`` of resampled data to

@@ -60,9 +60,9 @@ def label_accuracy(predicted: ArrayLike, true: ArrayLike, *, threshold: float = 
         raise ConfigError(f"predicted and true must be 1-D of the same length, got {pred.shape} and {truth.shape}")
     if pred.size == 0:
         raise ConfigError("no labels to score")
-    if not np.issubdtype(truth.dtype, np.integer) and not np.issubdtype(truth.dtype, np.bool_):
-        if not np.all(truth == np.round(truth)):
-            raise ConfigError("true labels must be integers (0 clean, >= 1 interfered)")
+    integral = np.issubdtype(truth.dtype, np.integer) or np.issubdtype(truth.dtype, np.bool_)
+    if not integral and not np.all(truth == np.round(truth)):
+        raise ConfigError("true labels must be integers (0 clean, >= 1 interfered)")
     truth = truth.astype(np.int64)
     if np.issubdtype(pred.dtype, np.floating):
         if np.any((pred < 0) | (pred > 1)) or np.isnan(pred).any():

@@ -22,7 +22,14 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from resilbench.errors import ConfigError
-from resilbench.metrics.intervals import Estimate, IntervalMethod, as_1d, check_confidence, finite_or_none, mean_interval
+from resilbench.metrics.intervals import (
+    Estimate,
+    IntervalMethod,
+    as_1d,
+    check_confidence,
+    finite_or_none,
+    mean_interval,
+)
 
 K = TypeVar("K", bound=Hashable)
 
@@ -30,7 +37,7 @@ K = TypeVar("K", bound=Hashable)
 def mean_return(
     returns: ArrayLike, *, confidence: float = 0.95, method: IntervalMethod = "t", seed: int = 0
 ) -> Estimate:
-    """Mean episodic return with a confidence interval (Section 4.3, Table S-returns).
+    """Mean episodic return with a confidence interval (Section 4.3 and the return tables of appendices B and D).
 
     ``returns`` holds one return per test episode (or one mean return per
     training seed: the interval is over whatever items are passed).
@@ -43,7 +50,9 @@ def mean_return_by_condition(
 ) -> dict[K, Estimate]:
     """:func:`mean_return` for each test condition, e.g. ``{0.1: [...], 0.2: [...]}`` keyed by
     interference level or schedule id (the columns of the paper's return tables)."""
-    return {key: mean_return(values, confidence=confidence, method=method, seed=seed) for key, values in returns.items()}
+    return {
+        key: mean_return(values, confidence=confidence, method=method, seed=seed) for key, values in returns.items()
+    }
 
 
 def moving_average(values: ArrayLike, window: int, *, partial: bool = True) -> np.ndarray:

@@ -151,7 +151,7 @@ class Refutation:
 
 @dataclass(frozen=True)
 class RefutationReport:
-    """A DoWhy estimate of the effect of ``i_t`` on the outcome and its refutation tests (appendix C, Table S-refute)."""
+    """A DoWhy estimate of the effect of ``i_t`` on the outcome and its refutation tests (appendix C)."""
 
     ate: float
     method: str
@@ -163,9 +163,7 @@ class RefutationReport:
             "ate": self.ate,
             "method": self.method,
             "n": self.n,
-            "refutations": {
-                k: {"new_effect": r.new_effect, "p_value": r.p_value} for k, r in self.refutations.items()
-            },
+            "refutations": {k: {"new_effect": r.new_effect, "p_value": r.p_value} for k, r in self.refutations.items()},
         }
 
 
@@ -204,7 +202,9 @@ def refute_ate(
         import pandas as pd
         from dowhy import CausalModel
     except ImportError as exc:
-        raise MissingExtraError(f"refute_ate needs dowhy: install it with pip install 'resilbench[causal]' ({exc})") from exc
+        raise MissingExtraError(
+            f"refute_ate needs dowhy: install it with pip install 'resilbench[causal]' ({exc})"
+        ) from exc
 
     t = np.asarray(treatment)
     y = np.asarray(outcome, dtype=np.float64)
@@ -237,7 +237,12 @@ def refute_ate(
     refutations = {}
     for name, dowhy_name in REFUTERS.items():
         result = model.refute_estimate(
-            estimand, estimate, method_name=dowhy_name, num_simulations=num_simulations, random_seed=seed, **options[name]
+            estimand,
+            estimate,
+            method_name=dowhy_name,
+            num_simulations=num_simulations,
+            random_seed=seed,
+            **options[name],
         )
         p_value = (result.refutation_result or {}).get("p_value")
         refutations[name] = Refutation(

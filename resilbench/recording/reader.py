@@ -25,8 +25,6 @@ _CHANNELS = {"L": 1, "RGB": 3, "RGBA": 4, "BGR": 3, "BGRA": 4}
 # Run properties (see recorder.open_recorder) shown by RecordingSummary.format, in this order.
 _DESCRIBED = [("env", "env"), ("agent", "agent"), ("train_interference", "trained on"), ("train_level", "at level"),
               ("test_interference", "tested on"), ("protocol", "protocol")]
-# Bulky image payloads that a summary never needs to decode.
-_IMAGE_DATA = ["Image:buffer", "EncodedImage:blob"]
 
 
 @dataclass
@@ -130,10 +128,8 @@ def _reader(path: str | Path) -> Any:
     return reader
 
 
-def _chunks(reader: Any, path: str | Path, *, images: bool = True) -> Any:
+def _chunks(reader: Any, path: str | Path) -> Any:
     stream = reader.stream()
-    if not images:
-        stream = stream.drop(components=_IMAGE_DATA)
     try:
         yield from stream
     except (ValueError, OSError, RuntimeError) as exc:
@@ -225,10 +221,10 @@ def summarize(path: str | Path) -> RecordingSummary:
     recording_id = reader.recordings()[0].recording_id
     reward = E.pattern_regex(E.REWARD)
     active = E.pattern_regex(E.INTERFERENCE_ACTIVE)
-    for chunk in _chunks(reader, reader_path, images=False):
+    for chunk in _chunks(reader, reader_path):  # image payloads stay undecoded: only row counts are read
         path_str = chunk.entity_path.lstrip("/")
-        batch = chunk.to_record_batch()
         if path_str.startswith("__properties"):
+            batch = chunk.to_record_batch()
             for column in batch.schema.names:
                 if column == "RecordingInfo:name":
                     name = batch.column(column).to_pylist()[0][0]
@@ -238,7 +234,8 @@ def summarize(path: str | Path) -> RecordingSummary:
             continue
         rows[path_str] += 0 if chunk.is_static else chunk.num_rows
         if not chunk.is_static and (reward.match(path_str) or active.match(path_str)):
-            sums[path_str] += float(sum(v[0] for v in batch.column("Scalars:scalars").to_pylist()))
+            column = chunk.to_record_batch().column("Scalars:scalars")
+            sums[path_str] += float(sum(v[0] for v in column.to_pylist()))
 
     rollouts = []
     for path_str, steps in rows.items():

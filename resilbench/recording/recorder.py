@@ -38,7 +38,7 @@ FLUSH_STEPS = 256
 TRAIN_FLUSH_ROWS = 4096
 
 # Colours follow the paper's Fig. 4: black for the correct (clean) action, blue for the agent's.
-_BLUE, _BLACK, _RED, _ORANGE, _GREY = (31, 119, 180), (20, 20, 20), (214, 39, 40), (255, 127, 14), (127, 127, 127)
+_BLUE, _BLACK, _RED, _ORANGE, _GREY = 0x1F77B4FF, 0x141414FF, 0xD62728FF, 0xFF7F0EFF, 0x7F7F7FFF  # RGBA
 
 
 @dataclass(frozen=True)
@@ -238,6 +238,7 @@ class Recorder:
         self._train: dict[tuple[int, str], tuple[list[int], list[float]]] = {}
         self._train_rows = 0
         self._train_styled: set[str] = set()
+        self._styles: dict[tuple[Any, ...], Any] = {}
         self._closed = False
 
     # ---- the harness's calls -------------------------------------------------
@@ -414,33 +415,48 @@ class Recorder:
 
     def _style(self, rollout: _Rollout, b: Mapping[str, list[Any]]) -> None:
         """Static, per-entity appearance: series names, colours, markers, image formats."""
-        rr, rec = self._rr, self._rec
-
-        def static(pattern: str, archetype: Any, **extra: Any) -> None:
-            rec.log(rollout.path(pattern, **extra), archetype, static=True)
-
+        styles = []
         if self.observation == "pixels":
             if self.options.jpeg_quality is None:
-                for pattern, frame in ((E.OBS_CORRUPTED, b["obs"][0]), (E.OBS_CLEAN, b["clean_obs"][0])):
-                    static(pattern, rr.Image.from_fields(format=_image_format(rr, frame_image(frame))))
+                styles += [(E.OBS_CORRUPTED, self._styled("frame", frame_image(b["obs"][0]))),
+                           (E.OBS_CLEAN, self._styled("frame", frame_image(b["clean_obs"][0])))]
             if b["saliency"]:
-                layer = b["saliency"][0]
-                fmt = rr.components.ImageFormat(width=layer.shape[1], height=layer.shape[0], color_model="RGBA", channel_datatype="U8")
-                static(E.OBS_SALIENCY, rr.Image.from_fields(format=fmt, draw_order=1.0))
+                styles.append((E.OBS_SALIENCY, self._styled("saliency", b["saliency"][0])))
         else:
             for dim in self._dims(np.asarray(b["obs"][0]).size):
-                static(E.OBS_DIM_CORRUPTED, rr.SeriesLines(names="corrupted", colors=_RED), dim=dim)
-                static(E.OBS_DIM_CLEAN, rr.SeriesLines(names="clean", colors=_BLACK), dim=dim)
-        static(E.INTERFERENCE_ACTIVE, rr.SeriesLines(names="interfered (true)", colors=_ORANGE))
+                styles += [(E.entity(E.OBS_DIM_CORRUPTED, **rollout.fields, dim=dim), self._styled("corrupted")),
+                           (E.entity(E.OBS_DIM_CLEAN, **rollout.fields, dim=dim), self._styled("clean"))]
         if rollout.predicts_labels:
-            static(E.INTERFERENCE_PREDICTED, rr.SeriesLines(names="predicted p(i=1)", colors=_BLUE))
-        actions = len(b["q"][0])
-        static(E.Q_VALUES, rr.SeriesLines(names=[f"Q(action {a})" for a in range(actions)]))
-        static(E.ACTION_CHOSEN, rr.SeriesPoints(names="chosen a_t", colors=_BLUE, markers="circle", marker_sizes=3.0))
-        static(E.ACTION_CLEAN, rr.SeriesPoints(names="clean a*_t", colors=_BLACK, markers="diamond", marker_sizes=2.0))
-        static(E.ACTION_MISMATCH, rr.SeriesPoints(names="mismatch", colors=_RED, markers="cross", marker_sizes=6.0))
-        static(E.REWARD, rr.SeriesLines(names="reward", colors=_GREY))
-        static(E.RETURN, rr.SeriesLines(names="return", colors=_BLACK))
+            styles.append((E.INTERFERENCE_PREDICTED, self._styled("predicted")))
+        styles.append((E.Q_VALUES, self._styled("q_values", len(b["q"][0]))))
+        styles += [(pattern, self._styled(pattern)) for pattern in
+                   (E.INTERFERENCE_ACTIVE, E.ACTION_CHOSEN, E.ACTION_CLEAN, E.ACTION_MISMATCH, E.REWARD, E.RETURN)]
+        for pattern, archetype in styles:
+            path = pattern if "{" not in pattern else rollout.path(pattern)
+            self._rec.log(path, archetype, static=True)
+
+    def _styled(self, key: str, arg: Any = None) -> Any:
+        """The static archetype for one kind of entity, built once: building costs ~10x logging it."""
+        cache_key = (key, arg.shape if isinstance(arg, np.ndarray) else arg, getattr(arg, "dtype", None))
+        archetype = self._styles.get(cache_key)
+        if archetype is None:
+            rr = self._rr
+            make = {
+                "frame": lambda: rr.Image.from_fields(format=_image_format(rr, arg)),
+                "saliency": lambda: rr.Image.from_fields(format=_image_format(rr, arg), draw_order=1.0),
+                "corrupted": lambda: rr.SeriesLines(names="corrupted", colors=_RED),
+                "clean": lambda: rr.SeriesLines(names="clean", colors=_BLACK),
+                "predicted": lambda: rr.SeriesLines(names="predicted p(i=1)", colors=_BLUE),
+                "q_values": lambda: rr.SeriesLines(names=[f"Q(action {a})" for a in range(arg)]),
+                E.INTERFERENCE_ACTIVE: lambda: rr.SeriesLines(names="interfered (true)", colors=_ORANGE),
+                E.ACTION_CHOSEN: lambda: rr.SeriesPoints(names="chosen a_t", colors=_BLUE, markers="circle", marker_sizes=3.0),
+                E.ACTION_CLEAN: lambda: rr.SeriesPoints(names="clean a*_t", colors=_BLACK, markers="diamond", marker_sizes=2.0),
+                E.ACTION_MISMATCH: lambda: rr.SeriesPoints(names="mismatch", colors=_RED, markers="cross", marker_sizes=6.0),
+                E.REWARD: lambda: rr.SeriesLines(names="reward", colors=_GREY),
+                E.RETURN: lambda: rr.SeriesLines(names="return", colors=_BLACK),
+            }[key]
+            archetype = self._styles[cache_key] = make()
+        return archetype
 
     def _dims(self, size: int) -> list[str]:
         """Names of a vector observation's dimensions: ``EnvSpec.obs_names``, else ``dim_i``."""
@@ -495,7 +511,8 @@ class Recorder:
             tabs.append(rrb.Grid(*views, name="training (timeline: train_step)"))
         if not tabs:
             return None
-        return rrb.Blueprint(rrb.Tabs(*tabs), rrb.TimePanel(timeline=E.STEP), collapse_panels=False)
+        # The selection panel starts collapsed: the frames and plots need the width more.
+        return rrb.Blueprint(rrb.Tabs(*tabs), rrb.TimePanel(timeline=E.STEP), rrb.SelectionPanel(state="collapsed"))
 
     def _rollout_tab(self, rrb: Any, r: _Rollout) -> Any:
         root = r.path(E.ROLLOUT)
@@ -533,7 +550,7 @@ def _image_format(rr: Any, image: np.ndarray) -> Any:
     return rr.components.ImageFormat(
         width=image.shape[1],
         height=image.shape[0],
-        color_model="L" if image.ndim == 2 else "RGB",
+        color_model="L" if image.ndim == 2 else {3: "RGB", 4: "RGBA"}[image.shape[2]],
         channel_datatype=rr.encodings.ChannelDatatype.from_np_dtype(image.dtype),
     )
 

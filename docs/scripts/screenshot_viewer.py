@@ -1,0 +1,105 @@
+"""Screenshot the rerun web viewer showing a recording, with no display and no GPU.
+
+Serves the file with ``rerun --serve-web``, opens the web viewer in headless
+Chromium (WebGL through SwiftShader, a CPU renderer), waits for it to load and
+saves a PNG through the Chrome DevTools protocol. Needs ``chromium`` (Debian:
+``apt-get install chromium``) and the ``websockets`` package. Used to make
+``docs/img/recording/viewer.png``:
+
+    python docs/scripts/screenshot_viewer.py FILE.rrd OUT.png [--when step@21] [--wait 40] [--size 1600x1000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.parse
+import urllib.request
+from pathlib import Path
+
+WEB_PORT, GRPC_PORT, DEBUG_PORT = 9090, 9877, 9222
+
+
+def devtools_page(port: int, timeout: float = 30.0) -> str:
+    """The websocket address of the browser's first page, once DevTools answers."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/json") as response:
+                pages = [p for p in json.load(response) if p.get("type") == "page"]
+            if pages:
+                return pages[0]["webSocketDebuggerUrl"]
+        except OSError:
+            pass
+        if time.monotonic() > deadline:
+            raise RuntimeError("Chromium's DevTools endpoint did not come up")
+        time.sleep(0.5)
+
+
+def main() -> None:
+    from websockets.sync.client import connect
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("recording")
+    parser.add_argument("out")
+    parser.add_argument("--when", default=None, help="time to show, as TIMELINE@VALUE (default: the end)")
+    parser.add_argument("--wait", type=float, default=40.0, help="seconds to let the viewer load and render")
+    parser.add_argument("--size", default="1600x1000")
+    args = parser.parse_args()
+    width, height = (int(v) for v in args.size.split("x"))
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
+    if chromium is None:
+        sys.exit("needs chromium (apt-get install chromium)")
+    rerun = str(Path(sys.executable).parent / "rerun")
+
+    server = subprocess.Popen(
+        [rerun, "--serve-web", args.recording, "--web-viewer-port", str(WEB_PORT), "--port", str(GRPC_PORT)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+    )
+    profile = tempfile.mkdtemp(prefix="chromium-")
+    browser = subprocess.Popen(
+        [chromium, "--headless=new", "--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader",
+         "--enable-unsafe-swiftshader", f"--window-size={width},{height}", f"--remote-debugging-port={DEBUG_PORT}",
+         f"--user-data-dir={profile}", "about:blank"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+    )
+    try:
+        time.sleep(2.0)
+        source = f"rerun+http://localhost:{GRPC_PORT}/proxy" + (f"#when={args.when}" if args.when else "")
+        grpc = urllib.parse.quote(source, safe="")
+        url = f"http://127.0.0.1:{WEB_PORT}/?url={grpc}&renderer=webgl"
+        with connect(devtools_page(DEBUG_PORT), max_size=64 * 2**20) as ws:
+            ids = iter(range(1, 1_000_000))
+
+            def call(method: str, **params: object) -> dict:
+                request_id = next(ids)
+                ws.send(json.dumps({"id": request_id, "method": method, "params": params}))
+                while True:
+                    message = json.loads(ws.recv())
+                    if message.get("id") == request_id:
+                        return message.get("result", {})
+
+            call("Emulation.setDeviceMetricsOverride", width=width, height=height, deviceScaleFactor=1, mobile=False)
+            call("Page.navigate", url=url)
+            time.sleep(args.wait)
+            shot = call("Page.captureScreenshot", format="png")
+        Path(args.out).write_bytes(base64.b64decode(shot["data"]))
+        print(f"wrote {args.out}")
+    finally:
+        # Each was started in its own session: stop the whole group (the `rerun` script runs a child binary).
+        for process in (browser, server):
+            os.killpg(process.pid, signal.SIGTERM)
+            process.wait(timeout=30)
+        shutil.rmtree(profile, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
