@@ -11,7 +11,7 @@ vector ``eps`` and white-out need is recorded on a separate fresh env, as
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from resilbench import plugins
@@ -19,17 +19,19 @@ from resilbench.errors import ConfigError
 from resilbench.registry import EnvSpec
 
 
-def _factory(spec: EnvSpec) -> Callable[[], Any]:
+def _factory(spec: EnvSpec, env_options: Mapping[str, Any] | None) -> tuple[Callable[[], Any], dict[str, Any]]:
+    """A function making ``spec``'s env with ``env_options`` over its kwargs, and those kwargs."""
     spec.check_available()
+    kwargs = {**spec.kwargs, **(env_options or {})}
 
     def make() -> Any:
-        return spec.load()(**spec.kwargs)
+        return spec.load()(**kwargs)
 
-    return make
+    return make, kwargs
 
 
-def _calibration_source(spec: EnvSpec, make: Callable[[], Any]) -> Callable[[], Any]:
-    """Compute (or load) ``spec``'s calibration on a fresh env, only when a type asks for it."""
+def _calibration_source(spec: EnvSpec, make: Callable[[], Any], kwargs: Mapping[str, Any]) -> Callable[[], Any]:
+    """Compute (or load) the calibration on a fresh env, only when a type asks for it."""
 
     def source() -> Any:
         from resilbench.interference.calibration import load_or_calibrate
@@ -38,7 +40,7 @@ def _calibration_source(spec: EnvSpec, make: Callable[[], Any]) -> Callable[[], 
             make,
             spec.id,
             pixels=spec.observation == "pixels",
-            env_kwargs=spec.kwargs,
+            env_kwargs=kwargs,
             config=spec.calibration,
             parallel=spec.observation == "multi-agent",
         )
@@ -51,6 +53,8 @@ def make_env(
     interference: str | None = None,
     level: float | None = None,
     seed: int | None = None,
+    *,
+    env_options: Mapping[str, Any] | None = None,
     **options: Any,
 ) -> Any:
     """Make env ``env_id`` wrapped with ``interference`` (see :class:`~resilbench.interference.wrappers.InterferenceWrapper`).
@@ -59,18 +63,18 @@ def make_env(
     ``seed`` seeds the interference and the env's first reset, and
     ``options`` are the type's parameters and the schedule's (``eps=0.05``,
     ``schedule="markov"``, ``p11=0.55``...); unknown names raise
-    :class:`~resilbench.errors.ConfigError` listing the valid ones. With
+    :class:`~resilbench.errors.ConfigError` listing the valid ones.
+    ``env_options`` override the spec's env kwargs. With
     ``interference=None`` every frame is clean but the info keys are still
     reported. Multi-agent envs return a PettingZoo ``ParallelEnv``.
     """
     spec = plugins.envs().get(env_id)
-    make = _factory(spec)
-    pixels = spec.observation == "pixels"
+    make, kwargs = _factory(spec, env_options)
     common = dict(
         level=level,
         seed=seed,
-        calibration=_calibration_source(spec, make),
-        pixels=pixels,
+        calibration=_calibration_source(spec, make, kwargs),
+        pixels=spec.observation == "pixels",
         defaults=spec.interference_defaults,
         **options,
     )
@@ -83,24 +87,29 @@ def make_env(
     return InterferenceWrapper(make(), interference, **common)
 
 
+AUTORESET = {"same-step": "SAME_STEP", "next-step": "NEXT_STEP", "disabled": "DISABLED"}
+
+
 def make_vector_env(
     env_id: str,
-    num_envs: int,
+    n: int,
     interference: str | None = None,
     level: float | None = None,
     seeds: int | Sequence[int] | None = None,
     *,
+    autoreset: Any = "same-step",
     vectorization: str = "sync",
-    autoreset_mode: Any = None,
+    env_options: Mapping[str, Any] | None = None,
     **options: Any,
 ) -> Any:
-    """``num_envs`` copies of env ``env_id`` in one Gymnasium vector env, with one interference engine.
+    """``n`` copies of env ``env_id`` in one Gymnasium vector env, with one interference engine.
 
     Sub-env ``j`` is seeded with ``seeds[j]`` (an int ``s`` means ``s + j``)
-    for its first reset and its interference. ``autoreset_mode`` defaults to
-    same-step autoreset, the mode the harness uses. ``vectorization`` is
-    ``"sync"`` (fastest for small envs) or ``"async"`` (one process per
-    sub-env).
+    for its first reset and its interference. ``autoreset`` is
+    ``"same-step"`` (the default, the mode the harness trains with),
+    ``"next-step"``, ``"disabled"`` or a ``gymnasium.vector.AutoresetMode``.
+    ``vectorization`` is ``"sync"`` (fastest for small envs) or ``"async"``
+    (one process per sub-env).
     """
     import gymnasium as gym
 
@@ -109,14 +118,19 @@ def make_vector_env(
     spec = plugins.envs().get(env_id)
     if spec.observation == "multi-agent":
         raise ConfigError(f"{spec.id} is a multi-agent env: use make_env() for its ParallelEnv")
-    if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
-        raise ConfigError(f"num_envs must be an integer >= 1, got {num_envs!r}")
-    make = _factory(spec)
-    mode = gym.vector.AutoresetMode.SAME_STEP if autoreset_mode is None else autoreset_mode
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ConfigError(f"n (the number of envs) must be an integer >= 1, got {n!r}")
+    if isinstance(autoreset, gym.vector.AutoresetMode):
+        mode = autoreset
+    elif autoreset in AUTORESET:
+        mode = gym.vector.AutoresetMode[AUTORESET[autoreset]]
+    else:
+        raise ConfigError(f"autoreset must be one of {', '.join(AUTORESET)}, got {autoreset!r}")
+    make, kwargs = _factory(spec, env_options)
     if vectorization == "sync":
-        vec = gym.vector.SyncVectorEnv([make] * num_envs, autoreset_mode=mode)
+        vec = gym.vector.SyncVectorEnv([make] * n, autoreset_mode=mode)
     elif vectorization == "async":
-        vec = gym.vector.AsyncVectorEnv([make] * num_envs, autoreset_mode=mode)
+        vec = gym.vector.AsyncVectorEnv([make] * n, autoreset_mode=mode)
     else:
         raise ConfigError(f"vectorization must be 'sync' or 'async', got {vectorization!r}")
     return VectorInterferenceWrapper(
@@ -124,7 +138,7 @@ def make_vector_env(
         interference,
         level=level,
         seeds=seeds,
-        calibration=_calibration_source(spec, make),
+        calibration=_calibration_source(spec, make, kwargs),
         pixels=spec.observation == "pixels",
         defaults=spec.interference_defaults,
         **options,
@@ -135,34 +149,14 @@ def make_agent(
     agent_id: str,
     env_id: str,
     *,
-    seeds: Sequence[int] = (0,),
+    seeds: Sequence[int] | int = (0,),
+    env_options: Mapping[str, Any] | None = None,
     num_interference_types: int = 1,
     **options: Any,
 ) -> Any:
-    """Make agent ``agent_id`` for env ``env_id``: one member per seed, ``options`` over the env's agent defaults."""
-    import gymnasium as gym
+    """Make agent ``agent_id`` for env ``env_id``, one member per seed; see :func:`resilbench.agents.factory.make_agent`."""
+    from resilbench.agents.factory import make_agent as build
 
-    agent_spec = plugins.agents().get(agent_id)
-    env_spec = plugins.envs().get(env_id)
-    if env_spec.observation == "multi-agent":
-        raise ConfigError(f"{agent_spec.id} needs a single-agent env; {env_spec.id} is multi-agent")
-    if agent_spec.discrete_actions and env_spec.action_space != "discrete":
-        raise ConfigError(f"{agent_spec.id} needs discrete actions; {env_spec.id} has {env_spec.action_space} actions")
-    if num_interference_types > 1 and not agent_spec.multi_interference:
-        raise ConfigError(f"{agent_spec.id} cannot be trained on a mixture of interference types")
-    env = _factory(env_spec)()
-    try:
-        observation_space, action_space = env.observation_space, env.action_space
-    finally:
-        env.close()
-    if agent_spec.discrete_actions and not isinstance(action_space, gym.spaces.Discrete):
-        raise ConfigError(f"{agent_spec.id} needs a Discrete action space, {env_spec.id} has {action_space}")
-    cls = agent_spec.load()
-    return cls(
-        observation_space,
-        action_space,
-        seeds=list(seeds),
-        frame_stack=env_spec.frame_stack,
-        config={**env_spec.agent_defaults, **options},
-        num_interference_types=num_interference_types,
+    return build(
+        agent_id, env_id, seeds, options, env_options=env_options, num_interference_types=num_interference_types
     )

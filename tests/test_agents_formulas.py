@@ -128,7 +128,7 @@ def test_dqn_cf_concatenates_the_label_to_the_state():
             layer.bias.zero_()
         q_net.body.layers[0].weight[0, -1, 0] = 1.0  # the hidden unit is the label input
         q_net.head.weight[0, 0] = torch.tensor([0.0, 7.0])
-        set_constant(classifier.mlp.layers, [4.0])  # p(i = 1) = sigmoid(4) ~ 0.98
+        set_constant(classifier.mlp.layers, [0.0, 4.0])  # p(i = 1) = sigmoid(4) ~ 0.98
     states = torch.zeros(1, 1, M, 2)
     train = agent.q_values(states, torch.tensor([[[0, 0, 0]]]))
     interfered = agent.q_values(states, torch.tensor([[[0, 0, 1]]]))
@@ -145,7 +145,7 @@ def test_dqn_cf_trains_the_classifier_with_bce_on_the_current_label():
     agent = make(DQNCFAgent, lam=2.0, lr=1e-9)
     for model in (agent.model, agent.target_model):
         set_constant([*model.q_net.body.layers, model.q_net.head], [0.0, 0.0])
-        set_constant(model.classifier.mlp.layers, [0.0])  # p = 0.5 everywhere
+        set_constant(model.classifier.mlp.layers, [0.0, 0.0])  # p = 0.5 everywhere
     labels = [[[1, 1, 0], [0, 0, 1]]]  # only the last frame's label is the target
     metrics = agent.update(batch(b=2, labels=labels, terminated=[[1, 1]]))
     assert metrics["losses/label"][0] == pytest.approx(math.log(2.0))
@@ -203,10 +203,10 @@ def test_dqn_sa_holds_the_last_clean_action_while_interfered():
 
 def test_dqn_sa_uses_the_classifier_at_test():
     agent = _sa_agent()
-    set_constant(agent.model.classifier.mlp.layers, [-9.0])  # predicts clean
+    set_constant(agent.model.classifier.mlp.layers, [0.0, -9.0])  # predicts clean
     agent.begin_episode(np.array([True]))
     assert agent.act(_state(1.0), None, explore=False).actions[0] == 0
-    set_constant(agent.model.classifier.mlp.layers, [9.0])  # predicts interfered
+    set_constant(agent.model.classifier.mlp.layers, [0.0, 9.0])  # predicts interfered
     out = agent.act(_state(-1.0), None, explore=False)
     assert out.actions[0] == 0 and out.label_prob[0] > 0.99
 
@@ -227,7 +227,7 @@ def test_noisynet_explores_with_noise_only():
 def _ciq(cls=CIQAgent, **options):
     agent = make(cls, hidden=(4, 4), **options)
     for model in (agent.model, agent.target_model):
-        set_constant(model.f_i.layers, [0.0])  # p = 0.5 for every frame
+        set_constant(model.f_i.layers, [0.0, 0.0])  # p = 0.5 for every frame
         set_constant(model.f2.layers, [10.0, 0.0])  # interfered head
         if model.f3 is not None:
             set_constant(model.f3.layers, [0.0, 10.0])  # clean head
@@ -244,9 +244,9 @@ def test_ciq_switch_in_training_uses_the_true_current_label():
 def test_ciq_switch_at_test_uses_predicted_labels():
     agent = _ciq(label_mode="argmax")
     states = torch.zeros(1, 1, M, 2)
-    set_constant(agent.model.f_i.layers, [3.0])
+    set_constant(agent.model.f_i.layers, [0.0, 3.0])
     assert agent.q_values(states)[0, 0].tolist() == [10.0, 0.0]
-    set_constant(agent.model.f_i.layers, [-3.0])
+    set_constant(agent.model.f_i.layers, [0.0, -3.0])
     assert agent.q_values(states)[0, 0].tolist() == [0.0, 10.0]
     p = 1.0 / (1.0 + math.exp(3.0))
     soft = agent.q_values(states, soft_switch=True)[0, 0]
@@ -291,7 +291,7 @@ def test_ciq_loss_terms_by_hand():
     assert metrics["losses/td"][0] == pytest.approx(td)
     assert metrics["losses/label"][0] == pytest.approx(math.log(2.0))  # p = 0.5 on every frame
     p = 1.0 / (1.0 + math.exp(-1.5))
-    set_constant(agent.model.f_i.layers, [1.5])  # BCE over all M frames: 2 of the 6 labels are 1
+    set_constant(agent.model.f_i.layers, [0.0, 1.5])  # BCE over all M frames: 2 of the 6 labels are 1
     metrics = agent.update(batch(b=2, labels=labels, next_labels=next_labels, actions=[[1, 0]],
                                  rewards=[[1.0, 2.0]], terminated=[[0, 1]]))
     bce = -(2 * math.log(p) + 4 * math.log(1 - p)) / 6
@@ -301,8 +301,8 @@ def test_ciq_loss_terms_by_hand():
 def test_ciq_joint_loss_gradient_includes_lambda_times_bce():
     agent = _ciq(lam=0.5, lr=1e-9)
     agent.update(batch(b=1, labels=[[[1, 1, 1]]], terminated=[[1]]))
-    # d/dc of 0.5 * mean_j BCE(sigmoid(c), 1) at c = 0 is 0.5 * (p - 1) = -0.25 for the f_I output bias
-    assert agent.model.f_i.layers[-1].bias.grad[0, 0, 0].item() == pytest.approx(-0.25)
+    # logit c = l_1 - l_0; d/dc of 0.5 * mean_j BCE(sigmoid(c), 1) at c = 0 is 0.5 * (p - 1) = -0.25
+    assert agent.model.f_i.layers[-1].bias.grad[0, 0].tolist() == pytest.approx([0.25, -0.25])
 
 
 def test_ciq_b2_has_one_head_and_b3_never_sees_true_labels():
@@ -311,7 +311,7 @@ def test_ciq_b2_has_one_head_and_b3_never_sees_true_labels():
     q = b2.q_values(torch.zeros(1, 2, M, 2), torch.tensor([[[0, 0, 0], [0, 0, 1]]]))
     assert q[0].tolist() == [[10.0, 0.0], [10.0, 0.0]]
     b3 = _ciq(CIQB3Agent, label_mode="argmax")
-    set_constant(b3.model.f_i.layers, [-3.0])  # predicts clean whatever the true label
+    set_constant(b3.model.f_i.layers, [0.0, -3.0])  # predicts clean whatever the true label
     q = b3.q_values(torch.zeros(1, 1, M, 2), torch.tensor([[[1, 1, 1]]]))
     assert q[0, 0].tolist() == [0.0, 10.0]
     metrics = b3.update(batch(b=1, labels=[[[1, 1, 1]]], terminated=[[1]]))

@@ -147,8 +147,13 @@ def test_make_vector_env_uses_same_step_autoreset_and_per_env_seeds():
     obs_v, info_v = vec.reset()
     obs_s, info_s = single.reset()
     assert np.array_equal(obs_v[1], obs_s) and info_v["interference_label"][1] == info_s["interference_label"]
-    with pytest.raises(ConfigError, match="num_envs"):
+    with pytest.raises(ConfigError, match="number of envs"):
         make_vector_env("test/cartpole-v0", 0)
+    with pytest.raises(ConfigError, match="autoreset must be"):
+        make_vector_env("test/cartpole-v0", 2, autoreset="sometimes")
+    disabled = make_vector_env("test/cartpole-v0", 2, "blackout-v0", autoreset="disabled", env_options={"id": "CartPole-v0"})
+    assert disabled.autoreset_mode == gym.vector.AutoresetMode.DISABLED
+    assert disabled.unwrapped.envs[0].spec.id == "CartPole-v0"  # env_options override the spec's kwargs
 
 
 def test_make_env_for_a_multi_agent_spec():

@@ -82,7 +82,7 @@ def test_markov_rejects_bad_chains(level, options, message):
 
 
 def test_cosine_level_by_hand():
-    wave = CosineWave(lo=0.0, hi=0.3, every=10, period=200)
+    wave = CosineWave(low=0.0, high=0.3, every=10, period=200)
     assert [wave.level_at(t) for t in (0, 9)] == [0.0, 0.0]
     step1 = 0.3 * (1 - math.cos(2 * math.pi * 10 / 200)) / 2
     assert wave.level_at(10) == pytest.approx(step1)
@@ -99,15 +99,15 @@ def test_cosine_level_by_hand():
 
 
 def test_cosine_options():
-    assert CosineWave.from_options(None, {}, {}) == CosineWave(lo=0.0, hi=0.3)
-    assert CosineWave.from_options(0.1, {}, {}) == CosineWave(lo=0.0, hi=0.2)
-    assert CosineWave.from_options(None, {"hi": 0.2, "every": 5}, {"level": 0.4}) == CosineWave(lo=0.0, hi=0.2, every=5)
+    assert CosineWave.from_options(None, {}, {}) == CosineWave(low=0.0, high=0.3)
+    assert CosineWave.from_options(0.1, {}, {}) == CosineWave(low=0.0, high=0.2)
+    assert CosineWave.from_options(None, {"high": 0.2, "every": 5}, {"level": 0.4}) == CosineWave(low=0.0, high=0.2, every=5)
     with pytest.raises(ConfigError, match="either level"):
-        CosineWave.from_options(0.1, {"hi": 0.2}, {})
-    with pytest.raises(ConfigError, match="lo <= hi"):
-        CosineWave(lo=0.3, hi=0.1)
+        CosineWave.from_options(0.1, {"high": 0.2}, {})
+    with pytest.raises(ConfigError, match="low <= high"):
+        CosineWave(low=0.3, high=0.1)
     with pytest.raises(ConfigError, match="every must be an integer"):
-        CosineWave(lo=0.0, hi=0.1, every=0)
+        CosineWave(low=0.0, high=0.1, every=0)
 
 
 def test_fixed_replays_rows_cyclically():
@@ -125,7 +125,7 @@ def test_fixed_replays_rows_cyclically():
 
 
 def test_same_seed_same_sequence_and_different_seeds_differ():
-    for schedule in (Bernoulli(0.3), Markov(p11=0.55, p10=0.05), CosineWave(lo=0.0, hi=0.5)):
+    for schedule in (Bernoulli(0.3), Markov(p11=0.55, p10=0.05), CosineWave(low=0.0, high=0.5)):
         a, b = draw(schedule, 300, seed=11), draw(schedule, 300, seed=11)
         assert np.array_equal(a, b)
         assert not np.array_equal(a, draw(schedule, 300, seed=12))
@@ -144,4 +144,4 @@ def test_level_and_option_validation():
     _, schedule = configure("blackout-v0", level=0.3, options={"schedule": "markov", "p11": 0.7})
     assert schedule.mean_level == pytest.approx(0.3) and schedule.p11 == 0.7
     _, schedule = configure("blackout-v0", defaults={"level": 0.35, "schedule": "cosine"})
-    assert schedule == CosineWave(lo=0.0, hi=0.7)
+    assert schedule == CosineWave(low=0.0, high=0.7)

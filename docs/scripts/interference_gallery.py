@@ -92,9 +92,10 @@ def draw(name: str, clean: np.ndarray, observed: np.ndarray, info: dict) -> None
     for ax, (img, title, style) in zip(axes, panels, strict=True):
         ax.imshow(img, **style)
         ax.set_title(title, fontsize=9)
-        ax.axis("off")
+        ax.set_xticks([])
+        ax.set_yticks([])  # keep the frame's border: a white-out frame is otherwise invisible
     fig.tight_layout()
-    fig.savefig(OUT / f"{name}.png", dpi=100)
+    fig.savefig(OUT / f"{name}.png", dpi=80)
     plt.close(fig)
 
 

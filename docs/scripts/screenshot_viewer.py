@@ -1,6 +1,6 @@
 """Screenshot the rerun web viewer showing a recording, with no display and no GPU.
 
-Serves the file with ``rerun --serve-web``, opens the web viewer in headless
+Serves the web viewer with ``rerun --serve-web`` and the file over HTTP, opens the viewer in headless
 Chromium (WebGL through SwiftShader, a CPU renderer), waits for it to load and
 saves a PNG through the Chrome DevTools protocol. Needs ``chromium`` (Debian:
 ``apt-get install chromium``) and the ``websockets`` package. Used to make
@@ -25,7 +25,17 @@ import urllib.parse
 import urllib.request
 from pathlib import Path
 
-WEB_PORT, GRPC_PORT, DEBUG_PORT = 9090, 9877, 9222
+WEB_PORT, GRPC_PORT, DEBUG_PORT, FILE_PORT = 9090, 9877, 9222, 9091
+
+# A static file server that lets the viewer's page (another origin) fetch the recording.
+CORS_SERVER = """
+import functools, http.server, sys
+class Handler(http.server.SimpleHTTPRequestHandler):
+    def end_headers(self):
+        self.send_header("Access-Control-Allow-Origin", "*")
+        super().end_headers()
+http.server.ThreadingHTTPServer(("127.0.0.1", int(sys.argv[1])), functools.partial(Handler, directory=sys.argv[2])).serve_forever()
+"""
 
 
 def devtools_page(port: int, timeout: float = 30.0) -> str:
@@ -51,6 +61,7 @@ def main() -> None:
     parser.add_argument("recording")
     parser.add_argument("out")
     parser.add_argument("--when", default=None, help="time to show, as TIMELINE@VALUE (default: the end)")
+    parser.add_argument("--step-back", type=int, default=0, help="press the left arrow this many times (the viewer opens at the end)")
     parser.add_argument("--wait", type=float, default=40.0, help="seconds to let the viewer load and render")
     parser.add_argument("--size", default="1600x1000")
     args = parser.parse_args()
@@ -60,8 +71,15 @@ def main() -> None:
         sys.exit("needs chromium (apt-get install chromium)")
     rerun = str(Path(sys.executable).parent / "rerun")
 
+    # The viewer alone (`--serve-web` with a URL to view), and the file over plain HTTP: a file URL,
+    # unlike a live gRPC stream, honours `#when=` and does not follow the newest data.
+    files = subprocess.Popen(
+        [sys.executable, "-c", CORS_SERVER, str(FILE_PORT), str(Path(args.recording).resolve().parent)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+    )
+    source = f"http://127.0.0.1:{FILE_PORT}/{Path(args.recording).name}" + (f"#when={args.when}" if args.when else "")
     server = subprocess.Popen(
-        [rerun, "--serve-web", args.recording, "--web-viewer-port", str(WEB_PORT), "--port", str(GRPC_PORT)],
+        [rerun, "--serve-web", "--web-viewer-port", str(WEB_PORT), "--port", str(GRPC_PORT), source],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
     )
     profile = tempfile.mkdtemp(prefix="chromium-")
@@ -73,9 +91,7 @@ def main() -> None:
     )
     try:
         time.sleep(2.0)
-        source = f"rerun+http://localhost:{GRPC_PORT}/proxy" + (f"#when={args.when}" if args.when else "")
-        grpc = urllib.parse.quote(source, safe="")
-        url = f"http://127.0.0.1:{WEB_PORT}/?url={grpc}&renderer=webgl"
+        url = f"http://127.0.0.1:{WEB_PORT}/?url={urllib.parse.quote(source, safe='')}&renderer=webgl"
         with connect(devtools_page(DEBUG_PORT), max_size=64 * 2**20) as ws:
             ids = iter(range(1, 1_000_000))
 
@@ -90,12 +106,20 @@ def main() -> None:
             call("Emulation.setDeviceMetricsOverride", width=width, height=height, deviceScaleFactor=1, mobile=False)
             call("Page.navigate", url=url)
             time.sleep(args.wait)
+            if args.step_back:
+                # Focus the time panel's empty stream area (bottom left), then step the time cursor back.
+                for kind in ("mousePressed", "mouseReleased"):
+                    call("Input.dispatchMouseEvent", type=kind, x=60, y=height - 20, button="left", clickCount=1)
+                for _ in range(args.step_back):
+                    for kind in ("keyDown", "keyUp"):
+                        call("Input.dispatchKeyEvent", type=kind, key="ArrowLeft", code="ArrowLeft", windowsVirtualKeyCode=37)
+                time.sleep(3.0)
             shot = call("Page.captureScreenshot", format="png")
         Path(args.out).write_bytes(base64.b64decode(shot["data"]))
         print(f"wrote {args.out}")
     finally:
         # Each was started in its own session: stop the whole group (the `rerun` script runs a child binary).
-        for process in (browser, server):
+        for process in (browser, server, files):
             os.killpg(process.pid, signal.SIGTERM)
             process.wait(timeout=30)
         shutil.rmtree(profile, ignore_errors=True)

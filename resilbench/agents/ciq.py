@@ -39,7 +39,7 @@ from torch import Tensor, nn
 
 from resilbench.agents.config import DQNConfig
 from resilbench.agents.dqn import DQNAgent, LabelPick, QOutput
-from resilbench.agents.nn import BatchedMLP, FrameEncoder
+from resilbench.agents.nn import BatchedMLP, FrameEncoder, interference_logit
 from resilbench.errors import ConfigError
 
 
@@ -97,7 +97,7 @@ class CIQModel(nn.Module):
         self.concat_labels = concat_labels
         self.frame_encoder = FrameEncoder(generators, config.encoder, frame_shape, 1, scale)
         self.f1 = BatchedMLP(generators, [self.frame_encoder.out_features, latent, latent], relu_last=True)
-        self.f_i = BatchedMLP(generators, [latent, width, 1])
+        self.f_i = BatchedMLP(generators, [latent, width, 2])  # two logits: see interference_logit
         ci_size = frame_stack * (latent + int(concat_labels))
         self.f2 = BatchedMLP(generators, [ci_size, width, num_actions])
         self.f3 = BatchedMLP(generators, [ci_size, width, num_actions]) if two_heads else None
@@ -106,23 +106,23 @@ class CIQModel(nn.Module):
         """``z_j = f1(x'_j)`` for every frame: ``(S, B, M, *frame)`` -> ``(S, B * M, latent)``."""
         s, b, m = states.shape[:3]
         frames = states.reshape(s, b * m, 1, *states.shape[3:])
-        return self.f1(self.frame_encoder(frames, idx), idx)
+        return self.f1.forward(self.frame_encoder.forward(frames, idx), idx)
 
     def label_logits(self, states: Tensor, idx: Tensor | None = None) -> Tensor:
         s, b, m = states.shape[:3]
-        return self.f_i(self._latents(states, idx), idx).view(s, b, m)
+        return interference_logit(self.f_i.forward(self._latents(states, idx), idx)).view(s, b, m)
 
     def forward(self, states: Tensor, labels: Tensor | None, idx: Tensor | None = None, pick: LabelPick | None = None) -> QOutput:
         s, b, m = states.shape[:3]
         z = self._latents(states, idx)
-        logits = self.f_i(z, idx).view(s, b, m)
+        logits = interference_logit(self.f_i.forward(z, idx)).view(s, b, m)
         used = labels if labels is not None else pick(torch.sigmoid(logits))  # (S, B, M)
         parts = [z.view(s, b, m, -1), used[..., None]] if self.concat_labels else [z.view(s, b, m, -1)]
         s_ci = torch.cat(parts, dim=-1).reshape(s, b, -1)
-        q = self.f2(s_ci, idx)
+        q = self.f2.forward(s_ci, idx)
         if self.f3 is not None:
             i = used[..., -1:]
-            q = i * q + (1.0 - i) * self.f3(s_ci, idx)
+            q = i * q + (1.0 - i) * self.f3.forward(s_ci, idx)
         return QOutput(q, logits, used[..., -1])
 
 

@@ -30,23 +30,26 @@ from torch import Tensor, nn
 
 from resilbench.agents.config import LabelConfig
 from resilbench.agents.dqn import DQNAgent, LabelPick, QNetwork, QOutput
-from resilbench.agents.nn import BatchedMLP, FrameEncoder
+from resilbench.agents.nn import BatchedMLP, FrameEncoder, interference_logit
 from resilbench.errors import ConfigError
 
 
 class LabelClassifier(nn.Module):
-    """Binary classifier of the current frame's label: state encoder, ReLU layers ``hidden``, one logit."""
+    """Binary classifier of the current frame's label: state encoder, ReLU layers ``hidden``, two logits.
+
+    See :func:`resilbench.agents.nn.interference_logit` for why two logits.
+    """
 
     def __init__(
         self, generators: Sequence[torch.Generator], frame_shape: tuple[int, ...], frame_stack: int, config: LabelConfig, scale: float
     ) -> None:
         super().__init__()
         self.encoder = FrameEncoder(generators, config.encoder, frame_shape, frame_stack, scale)
-        self.mlp = BatchedMLP(generators, [self.encoder.out_features, *config.hidden, 1])
+        self.mlp = BatchedMLP(generators, [self.encoder.out_features, *config.hidden, 2])
 
     def forward(self, states: Tensor, idx: Tensor | None = None) -> Tensor:
         """Logits ``(S, B, 1)`` of ``p(i_t = 1 | s'_t)``."""
-        return self.mlp(self.encoder(states, idx), idx)
+        return interference_logit(self.mlp.forward(self.encoder.forward(states, idx), idx))
 
 
 class ClassifierQModel(nn.Module):

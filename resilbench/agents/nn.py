@@ -207,6 +207,18 @@ class FrameEncoder(nn.Module):
         return self.trunk.forward(x.reshape(s, n, -1, self.frame_shape[0], self.frame_shape[1]), idx)
 
 
+def interference_logit(two_logits: Tensor) -> Tensor:
+    """``logit p(i = 1)`` from a label head's two outputs (clean, interfered), keeping a size-1 last axis.
+
+    ``sigmoid(l_1 - l_0)`` is the softmax probability of "interfered", and the BCE of
+    the difference is the two-class cross-entropy, so this is the binary predictor of
+    Eq. 3. Two outputs rather than one because a one-column ``bmm`` takes another
+    code path for one member than for several (differences of ~4e-6 measured), which
+    would break "a member in a batch trains exactly as alone"; two columns do not.
+    """
+    return two_logits[..., 1:] - two_logits[..., :1]
+
+
 def noisy_layers(module: nn.Module) -> list[NoisyBatchedLinear]:
     return [m for m in module.modules() if isinstance(m, NoisyBatchedLinear)]
 

@@ -30,7 +30,7 @@ def episode_seed(seed: int, condition: str, episode: int, base: int) -> int:
     return int(np.random.SeedSequence([base, seed, tag, episode]).generate_state(1)[0])
 
 
-FIELDS = ("actions", "clean_actions", "labels", "label_probs", "q_interfered", "q_clean", "rewards")
+FIELDS = ("actions", "clean_actions", "labels", "label_probs", "clean_label_probs", "q_interfered", "q_clean", "rewards")
 
 
 @dataclass
@@ -40,9 +40,10 @@ class EpisodeTrace:
     actions: np.ndarray  # a_t, taken on the interfered state s'_t
     clean_actions: np.ndarray  # a*_t, greedy on the clean state s_t
     labels: np.ndarray  # true interference label of the current frame
-    label_probs: np.ndarray  # predicted p(i_t = 1); NaN when the agent predicts no labels
-    q_interfered: np.ndarray  # max_a Q(s'_t, a)
-    q_clean: np.ndarray  # max_a Q(s_t, a)
+    label_probs: np.ndarray  # predicted p(i_t = 1 | s'_t); NaN when the agent predicts no labels
+    clean_label_probs: np.ndarray  # predicted p(i_t = 1 | s_t) on the clean state; NaN likewise
+    q_interfered: np.ndarray  # (T, A) Q(s'_t, .)
+    q_clean: np.ndarray  # (T, A) Q(s_t, .)
     rewards: np.ndarray
 
     @property
@@ -96,14 +97,19 @@ def evaluate(
     while not finished.all():
         out = agent.act(history.frames, None, explore=False)
         with torch.no_grad():
-            q_clean = agent.q_values(torch.as_tensor(clean.frames[:, None], dtype=torch.float32), None)[:, 0].numpy()
+            clean_states = torch.as_tensor(clean.frames[:, None], dtype=torch.float32)
+            q_clean = agent.q_values(clean_states, None)[:, 0].numpy()
+            p_clean = agent.label_probs(clean_states)
+        p_clean = np.full(n, np.nan) if p_clean is None else p_clean[:, 0].numpy().astype(np.float64)
         clean_actions = q_clean.argmax(axis=1)
         obs, reward, terminated, truncated, info = env.step(out.actions)
         done = np.logical_or(terminated, truncated)
         step_row = {
             "actions": out.actions, "clean_actions": clean_actions, "labels": history.labels[:, -1].copy(),
             "label_probs": np.full(n, np.nan) if out.label_prob is None else np.asarray(out.label_prob, dtype=np.float64),
-            "q_interfered": out.q_values.max(axis=1), "q_clean": q_clean.max(axis=1), "rewards": np.asarray(reward, dtype=np.float64),
+            "clean_label_probs": p_clean,
+            "q_interfered": np.asarray(out.q_values, dtype=np.float64), "q_clean": q_clean.astype(np.float64),
+            "rewards": np.asarray(reward, dtype=np.float64),
             "episode": episode.copy(), "alive": ~finished,
         }
         for name, value in step_row.items():

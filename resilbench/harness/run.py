@@ -98,13 +98,12 @@ def resolve(request: RunRequest) -> Resolved:
         raise ConfigError(f"--seeds must be at least 1, got {n_seeds}")
     seeds = list(range(request.first_seed, request.first_seed + n_seeds))
 
-    from resilbench.agents.factory import resolve_config
+    from resilbench.agents.config import build_config
 
-    agent_config = _plain(resolve_config(agent, env, request.agent_options))
-    from resilbench.make import check_interference_options
-
-    train_options = check_interference_options(train_intf, env, request.interference_options)
-    test_options = check_interference_options(test_intf, env, request.interference_options)
+    agent_config = _plain(build_config(agent.load().Config, request.agent_options, env.agent_defaults, owner=agent.id))
+    interference_options = {k: parse_value(v) for k, v in request.interference_options.items()}
+    train_options = interference_params(train_intf, env, interference_options)
+    test_options = interference_params(test_intf, env, interference_options)
     config = {
         "protocol_id": protocol.id,
         "env": {"id": env.id, "options": dict(request.env_options), "spec": env.to_dict()},
@@ -120,6 +119,34 @@ def resolve(request: RunRequest) -> Resolved:
         name += f"__test-{test_intf.id}"
     run_dir = Path(request.out_dir) / f"{re.sub(r'[^A-Za-z0-9_.=-]+', '_', name)}__{chash[:8]}"
     return Resolved(protocol, env, agent, train_intf, test_intf, level, seeds, agent_config, config, chash, run_dir)
+
+
+def parse_value(value: Any) -> Any:
+    """A command-line value as the number, bool, list or string it spells (``"0.3"`` -> 0.3)."""
+    if not isinstance(value, str):
+        return value
+    import ast
+
+    lowered = value.strip().lower()
+    if lowered in {"true", "false"}:
+        return lowered == "true"
+    if lowered in {"none", "null"}:
+        return None
+    try:
+        return ast.literal_eval(value.strip())
+    except (ValueError, SyntaxError):
+        return value.strip()
+
+
+def interference_params(spec: InterferenceSpec, env: EnvSpec, options: dict[str, Any]) -> dict[str, Any]:
+    """Validate ``options`` for interference ``spec`` on ``env``; return the type's full parameters.
+
+    Schedules are the protocol's, so schedule options are refused here.
+    """
+    from resilbench.interference.options import configure
+
+    interference, _ = configure(spec.id, level=None, options=options, defaults=env.interference_defaults)
+    return _plain(interference.params)
 
 
 def _plain(value: Any) -> Any:
@@ -185,20 +212,23 @@ def _train_and_score(resolved: Resolved, seeds: list[int], request: RunRequest, 
     torch.set_num_threads(1)  # small models: one thread is fastest, and results do not depend on thread count
     protocol, env_spec = resolved.protocol, resolved.env
     started = time.perf_counter()
-    agent = make_agent(resolved.agent.id, env_spec.id, seeds=seeds, options=request.agent_options)
+    agent = make_agent(resolved.agent, env_spec, seeds, request.agent_options,
+                       env_options={k: parse_value(v) for k, v in request.env_options.items()})
     train_options = resolved.config["interference"]["train"]["options"]
     test_options = resolved.config["interference"]["test"]["options"]
 
-    def vector_env(interference: str, condition: TestCondition | None, level: float, options: dict[str, Any], autoreset: str):
-        schedule = {} if condition is None else {"schedule": condition.schedule, **condition.options}
+    import gymnasium as gym
+
+    def vector_env(interference: str, condition: TestCondition, options: dict[str, Any], autoreset: Any):
         return make_vector_env(
-            env_spec.id, n=len(seeds), interference=interference, level=level,
-            seeds=seeds, autoreset=autoreset, env_options=request.env_options, **{**options, **schedule},
+            env_spec.id, len(seeds), interference=interference, level=condition.level, seeds=seeds,
+            autoreset=autoreset, env_options={k: parse_value(v) for k, v in request.env_options.items()},
+            schedule=condition.schedule, **condition.options, **_without_schedule(options),
         )
 
-    train_env = vector_env(resolved.train_interference.id, None, resolved.level, train_options, "same-step")
     train_condition = TestCondition(name="train-eval", schedule=protocol.train_schedule, level=resolved.level)
-    eval_env = vector_env(resolved.train_interference.id, train_condition, resolved.level, train_options, "disabled")
+    train_env = vector_env(resolved.train_interference.id, train_condition, train_options, gym.vector.AutoresetMode.SAME_STEP)
+    eval_env = vector_env(resolved.train_interference.id, train_condition, train_options, gym.vector.AutoresetMode.DISABLED)
 
     def periodic_evaluation() -> np.ndarray:
         traces = evaluate(agent, eval_env, seeds, "train-eval", protocol.eval_episodes_during_training,
@@ -221,8 +251,7 @@ def _train_and_score(resolved: Resolved, seeds: list[int], request: RunRequest, 
     evaluations: dict[str, list[dict[str, Any]]] = {}
     with Progress(show, total_episodes=len(protocol.test_conditions), label="evaluate") as bar:
         for condition in protocol.test_conditions:
-            level = condition.level if condition.level is not None else 0.0
-            env = vector_env(resolved.test_interference.id, condition, level, test_options, "disabled")
+            env = vector_env(resolved.test_interference.id, condition, test_options, gym.vector.AutoresetMode.DISABLED)
             observer = recorder.for_condition(condition.name) if recorder is not None else None
             traces = evaluate(agent, env, seeds, condition.name, protocol.test_episodes, env_spec.frame_stack,
                               protocol.eval_seed_base, observer=observer)
@@ -247,6 +276,10 @@ def _train_and_score(resolved: Resolved, seeds: list[int], request: RunRequest, 
             "clever_q": clever[k],
         })
     return runs
+
+
+def _without_schedule(options: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in options.items() if k != "schedule"}
 
 
 def _document(resolved: Resolved, runs: list[dict[str, Any]], wall_time: float, request: RunRequest) -> dict[str, Any]:

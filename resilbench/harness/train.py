@@ -83,13 +83,11 @@ class MemberSnapshots:
 
 def _final_frames(obs: np.ndarray, labels: np.ndarray, info: dict[str, Any], done: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The true successor frames: for envs that just ended, the final frame, not the reset one."""
-    from resilbench.interference.wrappers import final_observation
-
     next_frames, next_labels = obs.copy(), labels.copy()
     if done.any():
-        final_obs, final_labels = final_observation(info, done)
-        next_frames[done] = final_obs
-        next_labels[done] = final_labels
+        ended = np.flatnonzero(done)
+        next_frames[ended] = np.stack([np.asarray(info["final_obs"][j]) for j in ended])
+        next_labels[ended] = np.asarray(info["final_info"]["interference_label"])[ended]
     return next_frames, next_labels
 
 

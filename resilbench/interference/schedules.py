@@ -264,28 +264,28 @@ class _CosineRun(ScheduleRun):
 class CosineWave(Schedule):
     """``i_t ~ Bernoulli(level(t))`` with a cosine-wave level held for ``every`` frames (appendix E).
 
-    ``level(t) = lo + (hi - lo) * (1 - cos(2 pi * b * every / period)) / 2``
-    with block ``b = floor(t / every)``: the level starts at ``lo`` on the
-    reset frame, peaks at ``hi`` after half a period and changes only every
-    ``every`` frames. The paper's setting is ``[lo, hi] = [0, 0.3]`` changing
+    ``level(t) = low + (high - low) * (1 - cos(2 pi * b * every / period)) / 2``
+    with block ``b = floor(t / every)``: the level starts at ``low`` on the
+    reset frame, peaks at ``high`` after half a period and changes only every
+    ``every`` frames. The paper's setting is ``[low, high] = [0, 0.3]`` changing
     every 10 steps; it gives no period, so we use ``period = 200`` frames (one
     wave per full CartPole-v0 episode). A ``level`` alone means
-    ``lo = 0, hi = 2 * level``.
+    ``low = 0, high = 2 * level``.
     """
 
-    lo: float
-    hi: float
+    low: float
+    high: float
     every: int = 10
     period: int = 200
     name: ClassVar[str] = "cosine"
-    option_names: ClassVar[tuple[str, ...]] = ("lo", "hi", "every", "period")
+    option_names: ClassVar[tuple[str, ...]] = ("low", "high", "every", "period")
 
     def __post_init__(self) -> None:
-        lo, hi = check_probability("lo", self.lo), check_probability("hi", self.hi)
-        if lo > hi:
-            raise ConfigError(f"cosine schedule needs lo <= hi, got lo={lo:g}, hi={hi:g}")
-        object.__setattr__(self, "lo", lo)
-        object.__setattr__(self, "hi", hi)
+        low, high = check_probability("low", self.low), check_probability("high", self.high)
+        if low > high:
+            raise ConfigError(f"cosine schedule needs low <= high, got low={low:g}, high={high:g}")
+        object.__setattr__(self, "low", low)
+        object.__setattr__(self, "high", high)
         for name in ("every", "period"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
@@ -295,26 +295,26 @@ class CosineWave(Schedule):
     @classmethod
     def from_options(cls, level: float | None, options: Mapping[str, Any], defaults: Mapping[str, Any]) -> CosineWave:
         timing = {k: options[k] if k in options else defaults[k] for k in ("every", "period") if k in options or k in defaults}
-        if "lo" in options or "hi" in options:
+        if "low" in options or "high" in options:
             if level is not None:
-                raise ConfigError("give the cosine schedule either level (its mean) or lo/hi, not both")
-            lo = options.get("lo", 0.0)
-            hi = options.get("hi", max(check_probability("lo", lo), 0.3))
-            return cls(lo=lo, hi=hi, **timing)
-        if level is None and ("lo" in defaults or "hi" in defaults):
-            return cls(lo=defaults.get("lo", 0.0), hi=defaults.get("hi", 0.3), **timing)
+                raise ConfigError("give the cosine schedule either level (its mean) or low/high, not both")
+            low = options.get("low", 0.0)
+            high = options.get("high", max(check_probability("low", low), 0.3))
+            return cls(low=low, high=high, **timing)
+        if level is None and ("low" in defaults or "high" in defaults):
+            return cls(low=defaults.get("low", 0.0), high=defaults.get("high", 0.3), **timing)
         if level is None:
             level = defaults.get("level")
         if level is None:
-            return cls(lo=0.0, hi=0.3, **timing)
+            return cls(low=0.0, high=0.3, **timing)
         level = _check_level(level)
         if level > 0.5:
-            raise ConfigError(f"a cosine level of {level:g} needs hi = {2 * level:g} > 1: give lo and hi instead")
-        return cls(lo=0.0, hi=2.0 * level, **timing)
+            raise ConfigError(f"a cosine level of {level:g} needs high = {2 * level:g} > 1: give low and high instead")
+        return cls(low=0.0, high=2.0 * level, **timing)
 
     def level_at(self, t: int) -> float:
         block_start = (t // self.every) * self.every
-        return self.lo + (self.hi - self.lo) * (1.0 - math.cos(2.0 * math.pi * block_start / self.period)) / 2.0
+        return self.low + (self.high - self.low) * (1.0 - math.cos(2.0 * math.pi * block_start / self.period)) / 2.0
 
     def start(self, rng: np.random.Generator, episode: int) -> ScheduleRun:
         return _CosineRun(rng, self)
@@ -326,7 +326,7 @@ class CosineWave(Schedule):
         return float(np.mean([self.level_at(t) for t in range(horizon)]))
 
     def to_dict(self) -> dict[str, Any]:
-        return {"schedule": self.name, "lo": self.lo, "hi": self.hi, "every": self.every, "period": self.period}
+        return {"schedule": self.name, "low": self.low, "high": self.high, "every": self.every, "period": self.period}
 
 
 # --- fixed, recorded sequence -----------------------------------------------------------------

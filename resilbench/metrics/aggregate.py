@@ -33,12 +33,16 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from resilbench.errors import ConfigError, MissingExtraError
-from resilbench.metrics.intervals import Estimate, check_confidence, percentile_interval
+from resilbench.metrics.intervals import (
+    Estimate,
+    bootstrap,
+    check_confidence,
+    chunk_sizes,
+    percentile_interval,
+    resample_columns,
+)
 
 Backend = Literal["numpy", "rliable"]
-
-#: elements per vectorised bootstrap chunk (a function of the inputs only, so results do not depend on the machine)
-_CHUNK_ELEMENTS = 2**22
 
 
 def _trim_mean(x: np.ndarray) -> np.ndarray:
@@ -104,32 +108,16 @@ def probability_of_improvement(scores_x: ArrayLike, scores_y: ArrayLike) -> floa
     return float(_improvement(x, y))
 
 
-def _resample(rng: np.random.Generator, scores: np.ndarray, reps: int) -> np.ndarray:
-    """``reps`` stratified resamples ``(reps, runs, tasks)``: runs drawn with replacement within each task."""
-    runs, tasks = scores.shape
-    idx = rng.integers(0, runs, size=(reps, runs, tasks))
-    return scores[idx, np.arange(tasks)]
-
-
-def _chunks(reps: int, per_rep: int) -> Iterator[int]:
-    size = max(1, _CHUNK_ELEMENTS // max(1, per_rep))
-    for start in range(0, reps, size):
-        yield min(size, reps - start)
-
-
 def stratified_bootstrap(
     scores: ArrayLike, statistic: Callable[[np.ndarray], np.ndarray], *, reps: int = 10_000, seed: int = 0
 ) -> np.ndarray:
     """``reps`` values of ``statistic`` on stratified resamples of ``scores`` (runs x tasks).
 
-    ``statistic`` maps ``(k, runs, tasks)`` to ``(k,)`` (see :data:`AGGREGATES`).
-    Resamples come from ``numpy.random.default_rng(seed)``.
+    Each resample draws the runs of every task with replacement, independently
+    per task. ``statistic`` maps ``(k, runs, tasks)`` to ``(k,)`` (see
+    :data:`AGGREGATES`). Resamples come from ``numpy.random.default_rng(seed)``.
     """
-    arr = as_scores(scores)
-    if reps < 1:
-        raise ConfigError(f"reps must be >= 1, got {reps}")
-    rng = np.random.default_rng(seed)
-    return np.concatenate([statistic(_resample(rng, arr, k)) for k in _chunks(reps, arr.size)])
+    return bootstrap(as_scores(scores), statistic, reps=reps, seed=seed)
 
 
 @contextlib.contextmanager
@@ -244,7 +232,9 @@ def probability_of_improvement_estimate(
         low, high = float(interval_d["x,y"][0, 0]), float(interval_d["x,y"][1, 0])
         return Estimate(point, low, high, confidence, n, "stratified-bootstrap (rliable)")
     rng = np.random.default_rng(seed)
-    per_rep = x.shape[0] * y.shape[0] * x.shape[1]
-    boot = np.concatenate([_improvement(_resample(rng, x, k), _resample(rng, y, k)) for k in _chunks(reps, per_rep)])
+    per_rep = x.shape[0] * y.shape[0] * x.shape[1]  # the pairwise comparison dominates memory
+    boot = np.concatenate(
+        [_improvement(resample_columns(rng, x, r), resample_columns(rng, y, r)) for r in chunk_sizes(reps, per_rep)]
+    )
     low, high = percentile_interval(boot, confidence)
     return Estimate(point, low, high, confidence, n, "stratified-bootstrap")

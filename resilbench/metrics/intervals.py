@@ -9,7 +9,7 @@ what its error bars mean.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -80,17 +80,38 @@ def percentile_interval(boot: np.ndarray, confidence: float) -> tuple[float, flo
     return float(low), float(high)
 
 
-def bootstrap(values: np.ndarray, statistic: Callable[[np.ndarray], np.ndarray], *, reps: int, seed: int) -> np.ndarray:
-    """``reps`` bootstrap replicates of ``statistic`` over the rows of ``values``.
+#: elements per vectorised bootstrap chunk: a function of the input sizes only, so results do not depend on the machine
+CHUNK_ELEMENTS = 2**22
 
-    ``statistic`` maps an array ``(reps, n, ...)`` of resampled data to
-    ``(reps,)``, so all replicates are computed at once.
+
+def chunk_sizes(reps: int, per_rep: int) -> Iterator[int]:
+    """Split ``reps`` replicates into chunks of about :data:`CHUNK_ELEMENTS` elements."""
+    size = max(1, CHUNK_ELEMENTS // max(1, per_rep))
+    for start in range(0, reps, size):
+        yield min(size, reps - start)
+
+
+def resample_columns(rng: np.random.Generator, values: np.ndarray, reps: int) -> np.ndarray:
+    """``reps`` resamples ``(reps, n, k)`` of ``values (n, k)``: rows drawn with replacement within each column.
+
+    With columns as tasks this is the stratified bootstrap of rliable; with one
+    column it is the ordinary bootstrap.
+    """
+    n, k = values.shape
+    idx = rng.integers(0, n, size=(reps, n, k))
+    return values[idx, np.arange(k)]
+
+
+def bootstrap(values: np.ndarray, statistic: Callable[[np.ndarray], np.ndarray], *, reps: int, seed: int) -> np.ndarray:
+    """``reps`` bootstrap replicates of ``statistic``, resampling rows within each column of ``values (n, k)``.
+
+    ``statistic`` maps a chunk of resamples ``(r, n, k)`` to ``(r,)``.
+    Resamples come from ``numpy.random.default_rng(seed)``.
     """
     if reps < 1:
         raise ConfigError(f"reps must be >= 1, got {reps}")
     rng = np.random.default_rng(seed)
-    idx = rng.integers(0, len(values), size=(reps, len(values)))
-    return statistic(values[idx])
+    return np.concatenate([statistic(resample_columns(rng, values, r)) for r in chunk_sizes(reps, values.size)])
 
 
 def mean_interval(
@@ -120,7 +141,7 @@ def mean_interval(
         half = float(stats.t.ppf((1.0 + confidence) / 2.0, n - 1) * arr.std(ddof=1) / math.sqrt(n))
         return Estimate(mean, mean - half, mean + half, confidence, n, "t")
     if method == "bootstrap":
-        boot = bootstrap(arr, lambda x: x.mean(axis=-1), reps=reps, seed=seed)
+        boot = bootstrap(arr[:, None], lambda x: x.mean(axis=(-2, -1)), reps=reps, seed=seed)
         low, high = percentile_interval(boot, confidence)
         return Estimate(mean, low, high, confidence, n, "bootstrap")
     raise ConfigError(f"unknown interval method {method!r}; use 't' or 'bootstrap'")
