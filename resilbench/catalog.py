@@ -52,8 +52,8 @@ def print_table(kind: str, rows: list[dict[str, Any]]) -> None:
             table.add_row(row["name"], row["distribution"], row["version"], row["error"] and f"FAILED: {row['error']}" or registered)
     else:
         columns = _COLUMNS[kind] + [("source", "source")]
-        for _, header in columns:
-            table.add_column(header, overflow="fold")
+        for key, header in columns:
+            table.add_column(header, overflow="fold", no_wrap=key == "id")
         for row in rows:
             cells = [_cell(row.get(key)) for key, _ in columns]
             if not row["available"]:

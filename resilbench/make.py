@@ -57,7 +57,7 @@ def make_env(
     env_options: Mapping[str, Any] | None = None,
     **options: Any,
 ) -> Any:
-    """Make env ``env_id`` wrapped with ``interference`` (see :class:`~resilbench.interference.wrappers.InterferenceWrapper`).
+    """Make env ``env_id`` wrapped with ``interference`` (an :class:`~.interference.wrappers.InterferenceWrapper`).
 
     ``level`` is the interference probability (the schedule's mean level),
     ``seed`` seeds the interference and the env's first reset, and
@@ -154,7 +154,7 @@ def make_agent(
     num_interference_types: int = 1,
     **options: Any,
 ) -> Any:
-    """Make agent ``agent_id`` for env ``env_id``, one member per seed; see :func:`resilbench.agents.factory.make_agent`."""
+    """Make agent ``agent_id`` for env ``env_id``, one member per seed (see :mod:`resilbench.agents.factory`)."""
     from resilbench.agents.factory import make_agent as build
 
     return build(

@@ -53,19 +53,18 @@ def test_a_loaded_agent_acts_like_the_saved_one(cls, tmp_path):
     train(saved)
     path = tmp_path / "agent.safetensors"
     saved.save(path)
+    expected = [act_sequence(saved, explore) for explore in (True, False)]
     loaded = make(cls)
     loaded.load(path)
-    for explore in (True, False):
-        for (a1, q1, p1), (a2, q2, p2) in zip(act_sequence(saved, explore), act_sequence(loaded, explore)):
+    rebuilt = load_agent(path)
+    assert type(rebuilt) is cls and rebuilt.config == saved.config
+    for agent in (loaded, rebuilt):
+        got = [act_sequence(agent, explore) for explore in (True, False)]
+        for (a1, q1, p1), (a2, q2, p2) in zip(expected[0] + expected[1], got[0] + got[1]):
             np.testing.assert_array_equal(a1, a2)
             np.testing.assert_array_equal(q1, q2)
             if p1 is not None:
                 np.testing.assert_array_equal(p1, p2)
-    rebuilt = load_agent(path)
-    assert type(rebuilt) is cls and rebuilt.config == saved.config
-    for (a1, q1, _), (a2, q2, _) in zip(act_sequence(saved, True), act_sequence(rebuilt, True)):
-        np.testing.assert_array_equal(a1, a2)
-        np.testing.assert_array_equal(q1, q2)
 
 
 def test_saving_replaces_the_file_and_leaves_no_temporary(tmp_path):

@@ -12,7 +12,8 @@ SPECS = list(get_plugins(reload=True).envs)
 
 
 def make(spec, **overrides):
-    spec.check_available()
+    if not spec.available:
+        pytest.skip(f"{spec.id} needs the {spec.extra} extra")
     return spec.load()(**{**spec.kwargs, **overrides})
 
 
@@ -83,10 +84,10 @@ def test_single_agent_env(spec, quiet_checker):
 
 @pytest.mark.parametrize("spec", [s for s in SPECS if s.observation == "multi-agent"], ids=lambda s: s.id)
 def test_multi_agent_env(spec, quiet_checker):
+    env = make(spec)  # skips without the pettingzoo extra
     from pettingzoo.test import parallel_api_test
 
     parallel_api_test(make(spec), num_cycles=20)
-    env = make(spec)
     first, _ = env.reset(seed=3)
     again, _ = env.reset(seed=3)
     assert first.keys() == again.keys()
@@ -139,6 +140,7 @@ def test_pixel_action_repeat_shortens_episodes_to_the_spec_limit():
 
 
 def test_dmc_observation_names_match_the_suite():
+    pytest.importorskip("dm_control")
     from resilbench.envs.dmc import DMCEnv
 
     for spec in SPECS:
@@ -149,6 +151,7 @@ def test_dmc_observation_names_match_the_suite():
 
 
 def test_banana_observation_names_match_the_env():
+    pytest.importorskip("mujoco")
     from resilbench.envs.banana import OBS_NAMES
 
     assert get_plugins().envs.get("banana-v0").obs_names == OBS_NAMES

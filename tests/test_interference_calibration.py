@@ -7,6 +7,7 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
+from test_interference_support import CountingEnv, PixelEnv
 
 from resilbench.errors import ConfigError
 from resilbench.interference.calibration import (
@@ -19,7 +20,6 @@ from resilbench.interference.calibration import (
     load_or_calibrate,
 )
 from resilbench.interference.wrappers import InterferenceWrapper
-from test_interference_support import CountingEnv, PixelEnv
 
 
 def test_statistics_of_a_known_rollout():

@@ -119,7 +119,11 @@ def test_make_env_without_interference_reports_clean_frames():
         ({"interference": "gausian-v0"}, UnknownIdError, "did you mean 'gaussian-v0'"),
         ({"interference": "gaussian-v0", "level": 1.2}, ConfigError, "level must be <= 1"),
         ({"interference": "fgsm-v0", "eps": -1}, ConfigError, "eps must be >= 0"),
-        ({"interference": "fgsm-v0", "epsilon": 0.1}, ConfigError, "unknown option 'epsilon'.*valid: eps, level, schedule"),
+        (
+            {"interference": "fgsm-v0", "epsilon": 0.1},
+            ConfigError,
+            "unknown option 'epsilon'.*valid: eps, level, schedule",
+        ),
         (
             {"interference": "blackout-v0", "schedule": "markov", "matrix": [[0.5, 0.6], [0.1, 0.9]]},
             ConfigError,
@@ -151,7 +155,9 @@ def test_make_vector_env_uses_same_step_autoreset_and_per_env_seeds():
         make_vector_env("test/cartpole-v0", 0)
     with pytest.raises(ConfigError, match="autoreset must be"):
         make_vector_env("test/cartpole-v0", 2, autoreset="sometimes")
-    disabled = make_vector_env("test/cartpole-v0", 2, "blackout-v0", autoreset="disabled", env_options={"id": "CartPole-v0"})
+    disabled = make_vector_env(
+        "test/cartpole-v0", 2, "blackout-v0", autoreset="disabled", env_options={"id": "CartPole-v0"}
+    )
     assert disabled.autoreset_mode == gym.vector.AutoresetMode.DISABLED
     assert disabled.unwrapped.envs[0].spec.id == "CartPole-v0"  # env_options override the spec's kwargs
 

@@ -101,7 +101,9 @@ def test_cosine_level_by_hand():
 def test_cosine_options():
     assert CosineWave.from_options(None, {}, {}) == CosineWave(low=0.0, high=0.3)
     assert CosineWave.from_options(0.1, {}, {}) == CosineWave(low=0.0, high=0.2)
-    assert CosineWave.from_options(None, {"high": 0.2, "every": 5}, {"level": 0.4}) == CosineWave(low=0.0, high=0.2, every=5)
+    assert CosineWave.from_options(None, {"high": 0.2, "every": 5}, {"level": 0.4}) == CosineWave(
+        low=0.0, high=0.2, every=5
+    )
     with pytest.raises(ConfigError, match="either level"):
         CosineWave.from_options(0.1, {"high": 0.2}, {})
     with pytest.raises(ConfigError, match="low <= high"):

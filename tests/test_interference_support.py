@@ -77,7 +77,9 @@ def vector_space(dims: int = 4, bound: float = np.inf) -> FrameSpace:
     return FrameSpace.from_space(gym.spaces.Box(-bound, bound, shape=(dims,), dtype=np.float32))
 
 
-def always(interference, space: FrameSpace, k: int, calibration=None, target=None, seed: int = 0) -> InterferenceProcess:
+def always(
+    interference, space: FrameSpace, k: int, calibration=None, target=None, seed: int = 0
+) -> InterferenceProcess:
     """An engine over ``k`` envs that interferes with every frame (``p = 1``)."""
     process = InterferenceProcess(
         interference, Bernoulli(1.0), space, k, seeds=[seed + j for j in range(k)], calibration=calibration

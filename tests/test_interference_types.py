@@ -7,6 +7,17 @@ import numpy as np
 import pytest
 import torch
 from scipy.stats import chi2
+from test_interference_support import (
+    CountingEnv,
+    PixelEnv,
+    always,
+    attack,
+    greedy,
+    linear_q,
+    mlp_q,
+    unit_calibration,
+    vector_space,
+)
 
 from resilbench.errors import ConfigError, UnknownIdError
 from resilbench.interference.adversarial import FGSM, PGD, PIXEL_EPS, AdaptivePGD
@@ -20,17 +31,6 @@ from resilbench.interference.options import configure
 from resilbench.interference.process import InterferenceProcess
 from resilbench.interference.schedules import Bernoulli, Fixed
 from resilbench.interference.wrappers import InterferenceWrapper
-from test_interference_support import (
-    CountingEnv,
-    PixelEnv,
-    always,
-    attack,
-    greedy,
-    linear_q,
-    mlp_q,
-    unit_calibration,
-    vector_space,
-)
 
 
 @pytest.fixture(autouse=True)
@@ -261,7 +261,9 @@ def test_mixture_labels_types_and_weights():
 
 
 def test_mixture_options_route_to_components():
-    obj, _ = configure("mixture-v0", level=0.2, options={"components": ["gaussian-v0", "pgd-v0"], "eps": 0.05, "steps": 3})
+    obj, _ = configure(
+        "mixture-v0", level=0.2, options={"components": ["gaussian-v0", "pgd-v0"], "eps": 0.05, "steps": 3}
+    )
     gaussian, pgd = obj.components
     assert pgd.eps == 0.05 and pgd.steps == 3 and gaussian.sigma == 1.0
     obj, _ = configure("mixture-v0", options={"components": {"fgsm-v0": {"eps": 0.3}, "blackout-v0": {}}})

@@ -10,11 +10,11 @@ import pytest
 import torch
 from gymnasium.utils.env_checker import check_env, data_equivalence
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
+from test_interference_support import CountingEnv, unit_calibration
 
 from resilbench.interference.frozen import FrozenFrame
 from resilbench.interference.schedules import Fixed
 from resilbench.interference.wrappers import INFO_KEYS, InterferenceWrapper, VectorInterferenceWrapper
-from test_interference_support import CountingEnv, unit_calibration
 
 TYPES = [
     "gaussian-v0",
@@ -151,7 +151,9 @@ def test_record_and_replay_with_the_fixed_schedule():
             env.reset()
     recorded = env.recorded_labels()
     assert len(recorded) >= 2 and all(r.size > 0 for r in recorded)
-    replay = InterferenceWrapper(gym.make("CartPole-v1"), "blackout-v0", schedule="fixed", sequence=recorded, seed=99, record=True)
+    replay = InterferenceWrapper(
+        gym.make("CartPole-v1"), "blackout-v0", schedule="fixed", sequence=recorded, seed=99, record=True
+    )
     replay.reset(seed=1)
     for _ in range(60):
         if any(replay.step(0)[2:4]):

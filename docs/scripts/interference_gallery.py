@@ -1,7 +1,7 @@
 """Draw one picture per interference type on a pixel CartPole frame (docs/img/interference/*.png).
 
 The frame is CartPole-v1's ``rgb_array`` render (400x600) turned grey and
-downsampled to 100x150, like the paper's pixel CartPole (appendix C, Env4).
+downsampled to 100x150, like the paper's pixel CartPole (appendix, "Env4: Pixel Cartpole").
 Each picture shows the clean frame, the frame the agent observes, and their
 difference. Gradient attacks use a fixed, randomly initialised convolutional
 Q-network (an untrained stand-in for an agent) and eps = 8/255 so that the
@@ -86,7 +86,11 @@ def draw(name: str, clean: np.ndarray, observed: np.ndarray, info: dict) -> None
     fig, axes = plt.subplots(1, 3, figsize=(9, 2.3))
     panels = [
         (clean, "clean frame", dict(cmap="gray", vmin=0, vmax=255)),
-        (observed, f"observed: {info['interference_type']} (label {info['interference_label']})", dict(cmap="gray", vmin=0, vmax=255)),
+        (
+            observed,
+            f"observed: {info['interference_type']} (label {info['interference_label']})",
+            dict(cmap="gray", vmin=0, vmax=255),
+        ),
         (diff, f"difference (±{scale} levels)", dict(cmap="coolwarm", vmin=-scale, vmax=scale)),
     ]
     for ax, (img, title, style) in zip(axes, panels, strict=True):

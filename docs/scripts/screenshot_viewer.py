@@ -6,7 +6,11 @@ saves a PNG through the Chrome DevTools protocol. Needs ``chromium`` (Debian:
 ``apt-get install chromium``) and the ``websockets`` package. Used to make
 ``docs/img/recording/viewer.png``:
 
-    python docs/scripts/screenshot_viewer.py FILE.rrd OUT.png [--when step@21] [--wait 40] [--size 1600x1000]
+    python docs/scripts/screenshot_viewer.py FILE.rrd OUT.png [--wait 30] [--size 1600x1000]
+
+resilbench's default layout opens the viewer paused near the first step; neither
+a ``#when=step@N`` URL fragment nor arrow keys sent through DevTools moved the
+time cursor reliably here (rerun 0.41), so the step shown is not chosen.
 """
 
 from __future__ import annotations
@@ -60,9 +64,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("recording")
     parser.add_argument("out")
-    parser.add_argument("--when", default=None, help="time to show, as TIMELINE@VALUE (default: the end)")
-    parser.add_argument("--step-back", type=int, default=0, help="press the left arrow this many times (the viewer opens at the end)")
-    parser.add_argument("--wait", type=float, default=40.0, help="seconds to let the viewer load and render")
+    parser.add_argument("--wait", type=float, default=30.0, help="seconds to let the viewer load and render")
     parser.add_argument("--size", default="1600x1000")
     args = parser.parse_args()
     width, height = (int(v) for v in args.size.split("x"))
@@ -71,13 +73,13 @@ def main() -> None:
         sys.exit("needs chromium (apt-get install chromium)")
     rerun = str(Path(sys.executable).parent / "rerun")
 
-    # The viewer alone (`--serve-web` with a URL to view), and the file over plain HTTP: a file URL,
-    # unlike a live gRPC stream, honours `#when=` and does not follow the newest data.
+    # The viewer alone (`--serve-web` with a URL to view), and the file over plain HTTP: loaded from a
+    # file URL the recording is "imported", not a live stream whose newest data the viewer follows.
     files = subprocess.Popen(
         [sys.executable, "-c", CORS_SERVER, str(FILE_PORT), str(Path(args.recording).resolve().parent)],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
     )
-    source = f"http://127.0.0.1:{FILE_PORT}/{Path(args.recording).name}" + (f"#when={args.when}" if args.when else "")
+    source = f"http://127.0.0.1:{FILE_PORT}/{Path(args.recording).name}"
     server = subprocess.Popen(
         [rerun, "--serve-web", "--web-viewer-port", str(WEB_PORT), "--port", str(GRPC_PORT), source],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
@@ -106,14 +108,6 @@ def main() -> None:
             call("Emulation.setDeviceMetricsOverride", width=width, height=height, deviceScaleFactor=1, mobile=False)
             call("Page.navigate", url=url)
             time.sleep(args.wait)
-            if args.step_back:
-                # Focus the time panel's empty stream area (bottom left), then step the time cursor back.
-                for kind in ("mousePressed", "mouseReleased"):
-                    call("Input.dispatchMouseEvent", type=kind, x=60, y=height - 20, button="left", clickCount=1)
-                for _ in range(args.step_back):
-                    for kind in ("keyDown", "keyUp"):
-                        call("Input.dispatchKeyEvent", type=kind, key="ArrowLeft", code="ArrowLeft", windowsVirtualKeyCode=37)
-                time.sleep(3.0)
             shot = call("Page.captureScreenshot", format="png")
         Path(args.out).write_bytes(base64.b64decode(shot["data"]))
         print(f"wrote {args.out}")

@@ -53,10 +53,15 @@ class Agent(abc.ABC):
         *,
         seeds: Sequence[int],
         frame_stack: int,
-        config: Mapping[str, Any] | None = None,
+        config: Any = None,
         num_interference_types: int = 1,
     ) -> None:
-        """``observation_space`` is the space of one frame; ``action_space`` must be Discrete."""
+        """``observation_space`` is the space of one frame; ``action_space`` must be Discrete.
+
+        ``config`` is an instance of :attr:`Config` (``make_agent`` builds it from
+        the env's defaults and the user's options), a mapping of its fields, or
+        ``None`` for the defaults.
+        """
 
     n_members: int
     num_actions: int

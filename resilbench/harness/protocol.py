@@ -32,7 +32,7 @@ class CleverQSettings:
     n_states: int = 50  # recorded clean states scored per seed
     n_batches: int = 50  # N_b
     batch_size: int = 64  # N_s
-    radius: float = 2.0  # R, in units of the env's calibrated per-dimension std (see docs/protocol.md)
+    radius: float = 1.0  # R: state units for vector envs, fractions of the pixel range (255) for pixel envs
     seed: int = 0
 
 

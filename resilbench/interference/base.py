@@ -203,9 +203,7 @@ class Interference(abc.ABC):
     @classmethod
     def param_defaults(cls) -> dict[str, Any]:
         sig = inspect.signature(cls.__init__)
-        return {
-            p.name: p.default for p in sig.parameters.values() if p.kind is inspect.Parameter.KEYWORD_ONLY
-        }
+        return {p.name: p.default for p in sig.parameters.values() if p.kind is inspect.Parameter.KEYWORD_ONLY}
 
     @property
     def params(self) -> dict[str, Any]:

@@ -182,7 +182,7 @@ def calibrate_parallel(env: Any, *, pixels: bool, config: Mapping[str, Any] | No
             for agent in env.agents:
                 if agent not in spaces:
                     spaces[agent] = copy.deepcopy(env.action_space(agent))
-                    # each agent's policy gets its own seed derived from its index, so adding agents changes nothing else
+                    # each agent's policy has its own seed, from its index: adding agents changes nothing else
                     spaces[agent].seed(config["seed"] + 7919 * (len(spaces) - 1))
                 acts[agent] = spaces[agent].sample()
             observations, _, _, _, _ = env.step(acts)

@@ -1,6 +1,6 @@
-"""Multi-interference (CIQ-MI, appendix E "CIQ with Multi-Interference").
+"""Multi-interference (CIQ-MI, the appendix section "CIQ with Multi-Interference").
 
-Appendix E extends Eq. 1 to two labels,
+That section extends Eq. 1 to two labels,
 
     x'_t = i_{1,t} * (i_{2,t} I_1(x_t) + (1 - i_{2,t}) I_2(x_t)) + (1 - i_{1,t}) x_t,
 
@@ -22,7 +22,7 @@ import numpy as np
 from resilbench.errors import ConfigError
 from resilbench.interference.base import Batch, FrameSpace, Interference
 
-#: appendix E's proof of concept mixes Gaussian noise and FGSM
+#: the appendix's proof of concept mixes Gaussian noise and FGSM
 DEFAULT_COMPONENTS = ("gaussian-v0", "fgsm-v0")
 
 

@@ -25,7 +25,7 @@ class BlackOut(Interference):
 
 
 class WhiteOut(Interference):
-    """``I(x) = x_max``: every element at its maximum intensity (appendix E, "White-out Ablation").
+    """``I(x) = x_max``: every element at its maximum intensity (appendix, "White-out Ablation").
 
     The maximum is the observation space's ``high`` where it is finite, and
     otherwise the largest value of that element seen in the calibration

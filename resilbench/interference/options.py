@@ -113,7 +113,9 @@ def configure(
     if interference is None:
         given = [*options, *(["level"] if level is not None else []), *(["schedule"] if schedule is not None else [])]
         if given:
-            raise ConfigError(f"option {given[0]!r} given but no interference type: pass interference='gaussian-v0' etc.")
+            raise ConfigError(
+                f"option {given[0]!r} given but no interference type: pass interference='gaussian-v0' etc."
+            )
         return None, None
     if level is not None:
         level = check_probability("level", level)
@@ -171,4 +173,6 @@ def _unknown_option(name: str, type_id: str, type_names: set[str], sched_cls: ty
             f"(pass schedule={owners[0]!r})"
         )
     valid = sorted(type_names | set(sched_cls.option_names) | {"schedule", "level"})
-    raise ConfigError(f"unknown option {name!r} for {type_id} with schedule {sched_cls.name!r}; valid: {', '.join(valid)}")
+    raise ConfigError(
+        f"unknown option {name!r} for {type_id} with schedule {sched_cls.name!r}; valid: {', '.join(valid)}"
+    )

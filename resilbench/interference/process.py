@@ -170,18 +170,9 @@ class InterferenceProcess:
     # --- configuration -------------------------------------------------------------------
 
     @property
-    def needs_gradients(self) -> bool:
-        return any(c.needs_gradients for c in self.components)
-
-    @property
     def seeds(self) -> list[int | tuple[int, ...]]:
         """Each env's current base seed (fresh entropy where none was given)."""
         return list(self._base)
-
-    @property
-    def episodes(self) -> np.ndarray:
-        """Each env's episode number since its last seeding (-1 before the first)."""
-        return self._episode.copy()
 
     def reseed(self, seeds: Sequence[SeedLike], env_index: Sequence[int] | None = None) -> None:
         """Seed the listed envs (default: all) from their next episode on (see module docs)."""

@@ -1,9 +1,11 @@
 """Schedules: how the label ``i_t`` of Eq. 1 is drawn over an episode.
 
 The paper draws ``i_t`` i.i.d. Bernoulli with probability ``p`` (Section 3.1)
-and, in appendix E, from a two-state Markov chain and from a cosine-wave
-level. A fixed schedule replays a recorded sequence so that two agents can be
-scored against the very same interference (paired evaluation).
+and, in the appendix, from a two-state Markov chain ("Markovian Noise",
+which the main text calls appendix E) and from a cosine-wave level
+("Background and Training Setting"). A fixed schedule replays a recorded
+sequence so that two agents can be scored against the very same
+interference (paired evaluation).
 
 A :class:`Schedule` is an immutable description. The engine calls
 :meth:`Schedule.start` at the first frame of every episode with that episode's
@@ -23,7 +25,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from resilbench.errors import ConfigError
-from resilbench.interference.base import check_number, check_probability
+from resilbench.interference.base import check_probability
 
 #: the interference probability used when neither the user nor the env gives one (the paper's p = 20%)
 DEFAULT_LEVEL = 0.2
@@ -164,7 +166,9 @@ class Markov(Schedule):
         object.__setattr__(self, "p11", check_probability("p11", self.p11))
         object.__setattr__(self, "p10", check_probability("p10", self.p10))
         if self.p11 == 1.0 and self.p10 == 0.0:
-            raise ConfigError("a Markov schedule with p11 = 1 and p10 = 0 never changes state: it has no unique stationary rate")
+            raise ConfigError(
+                "a Markov schedule with p11 = 1 and p10 = 0 never changes state: it has no unique stationary rate"
+            )
 
     @classmethod
     def from_options(cls, level: float | None, options: Mapping[str, Any], defaults: Mapping[str, Any]) -> Markov:
@@ -262,15 +266,18 @@ class _CosineRun(ScheduleRun):
 
 @dataclass(frozen=True)
 class CosineWave(Schedule):
-    """``i_t ~ Bernoulli(level(t))`` with a cosine-wave level held for ``every`` frames (appendix E).
+    """``i_t ~ Bernoulli(level(t))``, a cosine-wave level held for ``every`` frames.
+
+    The paper (appendix, "Background and Training Setting") samples the level
+    "from a cosine-wave in a range of [0%, 30%] for every ten steps" and gives
+    no period or phase. We use
 
     ``level(t) = low + (high - low) * (1 - cos(2 pi * b * every / period)) / 2``
+
     with block ``b = floor(t / every)``: the level starts at ``low`` on the
     reset frame, peaks at ``high`` after half a period and changes only every
-    ``every`` frames. The paper's setting is ``[low, high] = [0, 0.3]`` changing
-    every 10 steps; it gives no period, so we use ``period = 200`` frames (one
-    wave per full CartPole-v0 episode). A ``level`` alone means
-    ``low = 0, high = 2 * level``.
+    ``every`` frames; ``period = 200`` frames is one wave per full
+    CartPole-v0 episode. A ``level`` alone means ``low = 0, high = 2 * level``.
     """
 
     low: float
@@ -294,7 +301,9 @@ class CosineWave(Schedule):
 
     @classmethod
     def from_options(cls, level: float | None, options: Mapping[str, Any], defaults: Mapping[str, Any]) -> CosineWave:
-        timing = {k: options[k] if k in options else defaults[k] for k in ("every", "period") if k in options or k in defaults}
+        timing = {
+            k: options[k] if k in options else defaults[k] for k in ("every", "period") if k in options or k in defaults
+        }
         if "low" in options or "high" in options:
             if level is not None:
                 raise ConfigError("give the cosine schedule either level (its mean) or low/high, not both")

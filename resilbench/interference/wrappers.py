@@ -58,11 +58,14 @@ def calibrate_from_spec(spec: Any, pixels: bool, fallback_env: Any | None) -> Ca
     """Calibrate on a fresh env made from a Gymnasium ``EnvSpec`` (cached), else on ``fallback_env`` itself."""
     if spec is not None:
         kwargs = {**spec.kwargs, "additional_wrappers": [w.name for w in spec.additional_wrappers]}
+        # a calibration copy of a human-rendered env must not open a second window
+        overrides = {"render_mode": None} if spec.kwargs.get("render_mode") == "human" else {}
         try:
             return load_or_calibrate(  # type: ignore[return-value]
-                lambda: gym.make(spec), f"gymnasium/{spec.id}", pixels=pixels, env_kwargs=kwargs
+                lambda: gym.make(spec, **overrides), f"gymnasium/{spec.id}", pixels=pixels, env_kwargs=kwargs
             )
-        except gym.error.Error:
+        except (gym.error.Error, ValueError, TypeError):
+            # make() cannot rebuild this spec (e.g. a wrapper that does not record its arguments)
             if fallback_env is None:
                 raise
     if fallback_env is None:

@@ -512,7 +512,7 @@ class Recorder:
         if not tabs:
             return None
         # The selection panel starts collapsed: the frames and plots need the width more.
-        return rrb.Blueprint(rrb.Tabs(*tabs), rrb.TimePanel(timeline=E.STEP), rrb.SelectionPanel(state="collapsed"))
+        return rrb.Blueprint(rrb.Tabs(*tabs), rrb.TimePanel(timeline=E.STEP, play_state="paused"), rrb.SelectionPanel(state="collapsed"))
 
     def _rollout_tab(self, rrb: Any, r: _Rollout) -> Any:
         root = r.path(E.ROLLOUT)

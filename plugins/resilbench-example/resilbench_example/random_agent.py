@@ -18,8 +18,8 @@ class RandomAgent(Agent):
         """The random agent has no options."""
 
     def __init__(self, observation_space: Any, action_space: Any, *, seeds: Sequence[int], frame_stack: int,
-                 config: Mapping[str, Any] | None = None, num_interference_types: int = 1) -> None:
-        self.config = self.Config(**(config or {}))
+                 config: Any = None, num_interference_types: int = 1) -> None:
+        self.config = config if isinstance(config, self.Config) else self.Config(**(config or {}))
         self.n_members = len(seeds)
         self.num_actions = int(action_space.n)
         self.rngs = [np.random.default_rng(seed) for seed in seeds]
