@@ -176,7 +176,7 @@ def show(path: str | Path) -> None:
     conditions = sorted({c for e in board["entries"] for c in e["scores"]}, key=_condition_order)
     table = Table(title=f"{board['env_id']} — protocol {board['protocol_id']}", title_justify="left")
     for header in ["agent", "train interference", "test", "seeds", *conditions, "CLEVER-Q l2", "AC-Rate p=0.20"]:
-        table.add_column(header, justify="right")
+        table.add_column(header, justify="right", no_wrap=header == "agent")
     for e in board["entries"]:
         scores = [_fmt(e["scores"].get(c, {}).get("mean_return")) for c in conditions]
         clever = e["clever_q"].get("2", {}).get("mean")

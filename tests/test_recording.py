@@ -7,6 +7,7 @@ the file the run wrote.
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -23,9 +24,9 @@ from resilbench.recording.saliency import saliency_map, saliency_overlay
 
 rerun = pytest.importorskip("rerun")
 
-from resilbench.recording.inspect import inspect_recording, resolve_recording, viewer_binary  # noqa: E402
-from resilbench.recording.reader import RecordingSummary, read_entity, summarize  # noqa: E402
-from resilbench.recording.recorder import Recorder, RecordingOptions, frame_image, open_recorder  # noqa: E402
+from resilbench.recording.inspect import inspect_recording, resolve_recording, viewer_binary
+from resilbench.recording.reader import RecordingSummary, read_entity, summarize
+from resilbench.recording.recorder import Recorder, RecordingOptions, frame_image, open_recorder
 
 #: entities below every rollout root, whatever the env and agent
 COMMON_LEAVES = ("interference/active", "interference/type", "q_values", "action/chosen", "action/clean", "action/mismatch", "reward", "return")
@@ -37,7 +38,7 @@ COMMON_LEAVES = ("interference/active", "interference/type", "q_values", "action
 def rerun_cli(*args: str) -> subprocess.CompletedProcess[str]:
     binary = viewer_binary()
     assert binary is not None, "the rerun CLI should come with rerun-sdk"
-    return subprocess.run([binary, *args], capture_output=True, text=True, timeout=60)
+    return subprocess.run([binary, *args], capture_output=True, text=True, timeout=60, check=False)
 
 
 def check_recording(
@@ -447,7 +448,7 @@ def test_inspect_headless_prints_summary_and_command(recording: Path, monkeypatc
     summary = inspect_recording(str(recording.parent), echo=lines.append)
     text = "\n".join(lines)
     assert summary.steps == 9 and len(summary.rollouts) == 2
-    assert "2 episodes (2 seeds x 1 conditions), 9 steps" in text
+    assert "2 episodes (2 seeds x 1 condition), 9 steps" in text
     assert f"rerun {recording}" in text and "no display" in text
     assert "obs/corrupted" in text and "losses/td" in text
 
@@ -473,7 +474,7 @@ def test_inspect_spawns_the_viewer_when_there_is_a_display(recording: Path, monk
 def test_inspect_finds_the_path_in_results_json(recording: Path, tmp_path: Path) -> None:
     run_dir = tmp_path / "other_run"
     run_dir.mkdir()
-    (run_dir / "results.json").write_text('{"recording": {"path": "%s", "entities": []}}' % recording)
+    (run_dir / "results.json").write_text(json.dumps({"recording": {"path": str(recording), "entities": []}}))
     assert resolve_recording(run_dir) == recording
     moved = tmp_path / "moved"
     moved.mkdir()

@@ -160,3 +160,10 @@ class CIQB3Agent(CIQAgent):
     Config = CIQB3Config
     uses_true_labels = False
     trains_label_predictor = False
+
+    def build_model(self, generators: Sequence[torch.Generator]) -> nn.Module:
+        model = super().build_model(generators)
+        # no loss reaches f_I (hard labels carry no gradient): keep it out of the optimizer,
+        # so that weight decay does not shrink what no gradient moves
+        model.f_i.requires_grad_(False)
+        return model

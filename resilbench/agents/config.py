@@ -65,10 +65,6 @@ class DQNConfig:
     loss: Literal["huber", "quantile_huber", "mse"] = "huber"
     #: Double DQN target (van Hasselt et al. 2016): the online network picks the next action
     double: bool = False
-    #: torch's Adam implementation: ``"foreach"`` keeps a member trained in a batch bitwise equal to
-    #: the same seed trained alone; ``"fused"`` is ~15% faster per gradient step on CPU, but its
-    #: vectorised and scalar code paths round differently (members drift from solo runs by ~1e-8)
-    adam: Literal["foreach", "fused"] = "foreach"
     #: torch device of the networks (replay stays in host memory)
     device: str = "cpu"
     #: torch intra-op threads set when the agent is built (0: leave torch's setting); one is fastest

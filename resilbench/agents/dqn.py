@@ -37,6 +37,7 @@ from resilbench.agents.nn import (
     BatchedMLP,
     FrameEncoder,
     NoisyBatchedLinear,
+    flatten_parameters,
     member_generators,
     noisy_layers,
     set_noise,
@@ -224,11 +225,14 @@ class DQNAgent(Agent):
 
         self.model = self.build_model(member_generators(self.seeds)).to(self.device)
         self.target_model = copy.deepcopy(self.model).requires_grad_(False)
-        self._params = list(self.model.parameters())
-        self._target_params = list(self.target_model.parameters())
-        # Adam is elementwise, so each member's slice is updated as if alone (see DQNConfig.adam)
+        # Trained parameters live in one (S, P) tensor per network: one fused Adam step, one
+        # gradient reset and one soft update per gradient step. Adam is elementwise and the
+        # members' slices are aligned, so each member is updated bitwise as if it were alone.
+        trained = [name for name, p in self.model.named_parameters() if p.requires_grad]
+        self._flat = flatten_parameters(self.model, trained, grads=True)
+        self._target_flat = flatten_parameters(self.target_model, trained, grads=False)
         self.optimizer = torch.optim.Adam(
-            self._params, lr=self.config.lr, weight_decay=self.config.weight_decay, **{self.config.adam: True}
+            [self._flat], lr=self.config.lr, weight_decay=self.config.weight_decay, fused=True
         )
         self._noisy = noisy_layers(self.model), noisy_layers(self.target_model)
         self._noise_size = sum(layer.noise_size for layer in self._noisy[0])
@@ -386,12 +390,11 @@ class DQNAgent(Agent):
                 scalars.append(loss_label)
                 names.append("losses/label")
 
-        for p in self._params:  # what zero_grad(set_to_none=True) does, without its overhead (17 vs 1 us)
-            p.grad = None
+        self._flat.grad.zero_()  # every parameter's .grad is a view of this
         loss.sum().backward()  # summed over members: member k's gradient is its own loss's
         self.optimizer.step()
         with torch.no_grad():
-            torch._foreach_lerp_(self._target_params, self._params, cfg.tau)
+            self._target_flat.lerp_(self._flat, cfg.tau)
         self._set_noise(0, None)
         self._set_noise(1, None)
         self.updates += 1
@@ -425,9 +428,8 @@ class DQNAgent(Agent):
         """Weights, target weights, Adam moments and counters; member tensors lead with the member axis."""
         state = {f"model.{k}": v for k, v in self.model.state_dict().items()}
         state |= {f"target.{k}": v for k, v in self.target_model.state_dict().items()}
-        for i, p in enumerate(self._params):
-            for name, value in self.optimizer.state.get(p, {}).items():
-                state[f"optim.{i}.{name}"] = value
+        for name, value in self.optimizer.state.get(self._flat, {}).items():
+            state[f"optim.{name}"] = value
         state["counters.steps"] = torch.tensor(self.steps, dtype=torch.int64)
         state["counters.updates"] = torch.tensor(self.updates, dtype=torch.int64)
         for name, stream in self.streams.items():
@@ -440,12 +442,9 @@ class DQNAgent(Agent):
 
         self.model.load_state_dict(part("model."))
         self.target_model.load_state_dict(part("target."))
-        optim = part("optim.")
-        for i, p in enumerate(self._params):
-            moments = {k.split(".", 1)[1]: v for k, v in optim.items() if k.split(".", 1)[0] == str(i)}
-            if moments:
-                # fused Adam keeps even its step count on the parameters' device
-                self.optimizer.state[p] = {k: v.detach().clone().to(p.device) for k, v in moments.items()}
+        moments = part("optim.")
+        if moments:  # fused Adam keeps even its step count on the parameters' device
+            self.optimizer.state[self._flat] = {k: v.detach().clone().to(self._flat.device) for k, v in moments.items()}
         self.steps = int(state["counters.steps"])
         self.updates = int(state["counters.updates"])
         for name, stream in self.streams.items():

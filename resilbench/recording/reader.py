@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 
 from resilbench.errors import ResilbenchError
-from resilbench.recording import require_rerun
 from resilbench.recording import entities as E
+from resilbench.recording import require_rerun
 
 _DTYPES = {"U8": np.uint8, "I8": np.int8, "U16": np.uint16, "I16": np.int16, "U32": np.uint32, "I32": np.int32,
            "U64": np.uint64, "I64": np.int64, "F16": np.float16, "F32": np.float32, "F64": np.float64}
@@ -95,8 +95,8 @@ class RecordingSummary:
         seeds = sorted({r.seed for r in self.rollouts})
         conditions = list(dict.fromkeys(r.condition for r in self.rollouts))
         lines.append(
-            f"  {len(self.rollouts)} episodes ({len(seeds)} seeds x {len(conditions)} conditions), "
-            f"{self.steps:,} steps, {len(self.entities):,} entities"
+            f"  {_count(len(self.rollouts), 'episode')} ({_count(len(seeds), 'seed')} x {_count(len(conditions), 'condition')}), "
+            f"{_count(self.steps, 'step')}, {_count(len(self.entities), 'entity', 'entities')}"
         )
         if self.train_metrics:
             names = sorted({path.split("/", 2)[2] for path in self.train_metrics})
@@ -110,6 +110,10 @@ class RecordingSummary:
                 )
             lines.append(f"  per episode: {', '.join(self.rollout_leaves())}")
         return "\n".join(lines)
+
+
+def _count(n: int, singular: str, plural: str | None = None) -> str:
+    return f"{n:,} {singular if n == 1 else plural or singular + 's'}"
 
 
 def _reader(path: str | Path) -> Any:
@@ -247,7 +251,7 @@ def summarize(path: str | Path) -> RecordingSummary:
             **fields,
             steps=steps,
             total_return=sums[path_str],
-            interfered_steps=int(round(sums.get(E.entity(E.INTERFERENCE_ACTIVE, **fields), 0.0))),
+            interfered_steps=round(sums.get(E.entity(E.INTERFERENCE_ACTIVE, **fields), 0.0)),
             action_mismatches=rows.get(E.entity(E.ACTION_MISMATCH, **fields), 0),
         ))
     order = {c: i for i, c in enumerate(dict.fromkeys(p.split("/")[1] for p in rows if p.startswith("seed_")))}

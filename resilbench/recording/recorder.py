@@ -23,7 +23,7 @@ from collections import defaultdict
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 
@@ -125,7 +125,7 @@ class _Rollout:
             b["type_t"].append(int(t))
             b["type"].append(str(kind))
             self.last_type = kind
-        b["q"].append(np.asarray(data["q_values"], dtype=np.float64).reshape(-1))
+        b["q"].append(np.array(data["q_values"], dtype=np.float64).reshape(-1))
         action, clean_action = int(data["action"]), int(data["clean_action"])
         b["chosen"].append(action)
         b["clean_action"].append(clean_action)
@@ -305,7 +305,7 @@ class Recorder:
         self._rec.disconnect()
         self._closed = True
 
-    def __enter__(self) -> Recorder:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
