@@ -99,6 +99,15 @@ def _parse_pairs(pairs: tuple[str, ...], flag: str) -> dict[str, str]:
     return out
 
 
+def _parse_list(raw: str | None, kind: type, flag: str) -> tuple[Any, ...] | None:
+    if raw is None:
+        return None
+    try:
+        return tuple(kind(item.strip()) for item in raw.split(",") if item.strip())
+    except ValueError:
+        raise ResilbenchError(f"{flag} takes a comma-separated list, got {raw!r}") from None
+
+
 @cli.command()
 @click.option("--env", "env_id", default="cartpole-v0", show_default=True, help="Environment id (the paper's Env1 by default).")
 @click.option("--agent", "agent_id", default="dqn", show_default=True, help="Agent id.")
@@ -115,11 +124,17 @@ def _parse_pairs(pairs: tuple[str, ...], flag: str) -> dict[str, str]:
 @click.option("--record", "record", default=None, is_flag=False, flag_value="", metavar="[PATH.rrd]",
               help="Record evaluation episodes to a rerun file (default <run dir>/rollouts.rrd).")
 @click.option("--record-episodes", default=1, show_default=True, help="Evaluation episodes to record per condition and seed.")
+@click.option("--record-seeds", default=None, metavar="S1,S2", help="Record only these seeds (default: all).")
+@click.option("--record-conditions", default=None, metavar="C1,C2", help="Record only these test conditions, e.g. p=0.20,markov.")
+@click.option("--record-saliency", is_flag=True, help="Log a perturbation saliency map over pixel frames (slow).")
+@click.option("--record-jpeg", "record_jpeg", type=click.IntRange(1, 100), default=None, metavar="Q",
+              help="JPEG-compress recorded pixel frames at quality Q.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def run(env_id: str, agent_id: str, interference_id: str, level: float | None, test_interference: str | None,
         seed: int, n_seeds: int | None, protocol_id: str, out_dir: str, agent_options: tuple[str, ...],
         interference_options: tuple[str, ...], env_options: tuple[str, ...], record: str | None,
-        record_episodes: int, quiet: bool) -> None:
+        record_episodes: int, record_seeds: str | None, record_conditions: str | None, record_saliency: bool,
+        record_jpeg: int | None, quiet: bool) -> None:
     """Train an agent under interference and evaluate it with a benchmark protocol.
 
     Writes <out>/<run>/results.json (schema-validated) and prints a table of
@@ -144,6 +159,10 @@ def run(env_id: str, agent_id: str, interference_id: str, level: float | None, t
         env_options=_parse_pairs(env_options, "-e"),
         record=record,
         record_episodes=record_episodes,
+        record_seeds=_parse_list(record_seeds, int, "--record-seeds"),
+        record_conditions=_parse_list(record_conditions, str, "--record-conditions"),
+        record_saliency=record_saliency,
+        record_jpeg_quality=record_jpeg,
     )
     result = run_benchmark(request, progress=not quiet)
     print_summary(result)
@@ -194,7 +213,7 @@ def leaderboard_show(path: str) -> None:
 @click.argument("target", type=click.Path(exists=True))
 def inspect(target: str) -> None:
     """Open a recorded run (RUN_DIR or FILE.rrd) in the rerun viewer, or summarise it headless."""
-    from resilbench.recording.inspect import inspect_recording
+    from resilbench.recording.inspection import inspect_recording
 
     inspect_recording(target)
 

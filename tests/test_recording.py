@@ -24,7 +24,7 @@ from resilbench.recording.saliency import saliency_map, saliency_overlay
 
 rerun = pytest.importorskip("rerun")
 
-from resilbench.recording.inspect import inspect_recording, resolve_recording, viewer_binary
+from resilbench.recording.inspection import inspect_recording, resolve_recording, viewer_binary
 from resilbench.recording.reader import RecordingSummary, read_entity, summarize
 from resilbench.recording.recorder import Recorder, RecordingOptions, frame_image, open_recorder
 
@@ -280,6 +280,21 @@ def test_pixel_rollouts_keep_frames_exact(tmp_path: Path) -> None:
         np.testing.assert_array_equal(corrupted.at(t), given[(0, 0, t)]["obs"][0])
         np.testing.assert_array_equal(clean.at(t), given[(0, 0, t)]["clean_obs"][0])
     assert corrupted.at(4).max() == 0 and clean.at(4).max() > 0
+
+
+def test_frames_are_copied_when_given(tmp_path: Path) -> None:
+    """The harness hands out views of its frame history, which it overwrites on the next step."""
+    path = tmp_path / "views.rrd"
+    history = np.zeros((2, 6, 6), dtype=np.uint8)  # (M, H, W), reused for every step
+    with Recorder(path, observation="pixels", seeds=[0]) as recorder:
+        observer = recorder.for_condition("p=0.20")
+        for t, data in enumerate(synthetic_rollout(np.random.default_rng(5), 3, frame_shape=(6, 6))):
+            history[-1] = t + 1
+            data["obs"] = history[-1]
+            observer.wants(0, 0)
+            observer.step(0, 0, t, data)
+    frames = read_entity(path, E.entity(E.OBS_CORRUPTED, seed=0, condition="p=0.20", episode=0))
+    assert [int(frames.at(t)[0, 0]) for t in range(3)] == [1, 2, 3]
 
 
 def test_rgb_frames_and_jpeg(tmp_path: Path) -> None:

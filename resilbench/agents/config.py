@@ -49,7 +49,7 @@ class DQNConfig:
     #: Adam L2 weight decay
     weight_decay: float = 1e-4
     #: env steps (per member) before the first gradient step
-    learning_starts: int = 500
+    learning_starts: int = 1_000
     #: one gradient step every ``train_freq`` env steps
     train_freq: int = 1
     #: exploration rate at step 0 (epsilon-greedy)
@@ -58,9 +58,9 @@ class DQNConfig:
     eps_end: float = 0.01
     #: ``"exponential"``: eps_start * (eps_end / eps_start) ** (t / eps_decay_steps), floored at eps_end;
     #: ``"linear"``: straight line from eps_start to eps_end over eps_decay_steps
-    eps_decay: Literal["linear", "exponential"] = "exponential"
+    eps_decay: Literal["linear", "exponential"] = "linear"
     #: env steps until epsilon reaches eps_end
-    eps_decay_steps: int = 5_000
+    eps_decay_steps: int = 10_000
     #: TD loss: Huber with kappa = 1 (Sup-Eq. 1), quantile Huber at tau = 0.5 (Sup-Eq. 2) or squared error
     loss: Literal["huber", "quantile_huber", "mse"] = "huber"
     #: Double DQN target (van Hasselt et al. 2016): the online network picks the next action

@@ -20,6 +20,7 @@ One gradient step (:meth:`DQNAgent.learn`) for all ``S`` members at once:
 from __future__ import annotations
 
 import copy
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
@@ -391,7 +392,10 @@ class DQNAgent(Agent):
                 names.append("losses/label")
 
         self._flat.grad.zero_()  # every parameter's .grad is a view of this
-        loss.sum().backward()  # summed over members: member k's gradient is its own loss's
+        with warnings.catch_warnings():
+            if not self.updates:  # autograd warns once per process that views of a flat tensor are not dense
+                warnings.filterwarnings("ignore", message="grad and param do not obey the gradient layout contract")
+            loss.sum().backward()  # summed over members: member k's gradient is its own loss's
         self.optimizer.step()
         with torch.no_grad():
             self._target_flat.lerp_(self._flat, cfg.tau)

@@ -51,8 +51,12 @@ class RunRequest:
     agent_options: dict[str, Any] = field(default_factory=dict)
     interference_options: dict[str, Any] = field(default_factory=dict)
     env_options: dict[str, Any] = field(default_factory=dict)
-    record: str | None = None
+    record: str | None = None  # "" means <run dir>/rollouts.rrd
     record_episodes: int = 1
+    record_seeds: tuple[int, ...] | None = None  # None: every seed
+    record_conditions: tuple[str, ...] | None = None  # None: every test condition
+    record_saliency: bool = False
+    record_jpeg_quality: int | None = None
 
 
 @dataclass
@@ -186,15 +190,23 @@ def run_benchmark(request: RunRequest, progress: bool = True) -> RunOutcome:
     started = time.perf_counter()
     runs = finished_seeds(resolved)
     todo = [s for s in resolved.seeds if s not in runs]
-    if todo:
+    recorder = None
+    if request.record is not None and todo:
+        from resilbench.recording.recorder import open_recorder
+
+        recorder = open_recorder(_recording_path(resolved, request), resolved.env, resolved, request)
+    try:
         groups = [todo] if resolved.agent.batched else [[s] for s in todo]
-        for group in groups:
-            for seed_run in _train_and_score(resolved, group, request, progress):
+        for group in groups if todo else []:
+            for seed_run in _train_and_score(resolved, group, request, progress, recorder):
                 write_json_atomic(
                     _seed_path(resolved.run_dir, seed_run["seed"]),
                     {"config_hash": resolved.config_hash, "run": seed_run},
                 )
                 runs[seed_run["seed"]] = seed_run
+    finally:
+        if recorder is not None:
+            recorder.close()
     ordered = [runs[s] for s in resolved.seeds]
     document = _document(resolved, ordered, time.perf_counter() - started, request)
     validate(document, "results", where="results.json")
@@ -202,7 +214,12 @@ def run_benchmark(request: RunRequest, progress: bool = True) -> RunOutcome:
     return RunOutcome(resolved.run_dir, document)
 
 
-def _train_and_score(resolved: Resolved, seeds: list[int], request: RunRequest, show: bool) -> list[dict[str, Any]]:
+def _recording_path(resolved: Resolved, request: RunRequest) -> str:
+    return request.record or str(resolved.run_dir / "rollouts.rrd")
+
+
+def _train_and_score(resolved: Resolved, seeds: list[int], request: RunRequest, show: bool,
+                     recorder: Any = None) -> list[dict[str, Any]]:
     import torch
 
     from resilbench.agents.factory import make_agent
@@ -235,32 +252,29 @@ def _train_and_score(resolved: Resolved, seeds: list[int], request: RunRequest, 
                           env_spec.frame_stack, protocol.eval_seed_base)
         return np.array([np.mean([t.total_return for t in member]) for member in traces])
 
+    on_metrics = None
+    if recorder is not None:
+        recorder.attach_agent(agent)
+
+        def on_metrics(step: int, metrics: dict[str, np.ndarray], active: np.ndarray) -> None:
+            recorder.train_scalars(step, metrics, seeds, active)
+
     with Progress(show, total_episodes=protocol.max_train_episodes * len(seeds), label=f"train {resolved.agent.id}") as bar:
         logs = train(agent, resolved.agent.uses_labels, train_env, seeds, protocol, env_spec.target,
-                     env_spec.frame_stack, periodic_evaluation, on_step=bar.update)
+                     env_spec.frame_stack, periodic_evaluation, on_step=bar.update, on_metrics=on_metrics)
     train_env.close()
     eval_env.close()
-
-    recorder = None
-    if request.record is not None:
-        from resilbench.recording.recorder import open_recorder
-
-        recorder = open_recorder(request.record or str(resolved.run_dir / "rollouts.rrd"), env_spec, resolved, request)
-        recorder.attach_agent(agent)
 
     evaluations: dict[str, list[dict[str, Any]]] = {}
     with Progress(show, total_episodes=len(protocol.test_conditions), label="evaluate") as bar:
         for condition in protocol.test_conditions:
             env = vector_env(resolved.test_interference.id, condition, test_options, gym.vector.AutoresetMode.DISABLED)
-            observer = recorder.for_condition(condition.name) if recorder is not None else None
+            observer = recorder.for_condition(condition.name, seeds=seeds) if recorder is not None else None
             traces = evaluate(agent, env, seeds, condition.name, protocol.test_episodes, env_spec.frame_stack,
                               protocol.eval_seed_base, observer=observer)
             env.close()
             evaluations[condition.name] = [scoring.condition_result(member, resolved.agent.predicts_labels) for member in traces]
             bar.advance()
-    if recorder is not None:
-        recorder.close()
-
     clever = scoring.clever_q_per_member(agent, env_spec, protocol)
     elapsed = time.perf_counter() - started
     runs = []
@@ -288,10 +302,9 @@ def _document(resolved: Resolved, runs: list[dict[str, Any]], wall_time: float, 
     plugins = get_plugins()
     recording = None
     if request.record is not None:
-        path = request.record or str(resolved.run_dir / "rollouts.rrd")
         from resilbench.recording.entities import ENTITY_PATHS
 
-        recording = {"path": path, "entities": list(ENTITY_PATHS)}
+        recording = {"path": _recording_path(resolved, request), "entities": list(ENTITY_PATHS)}
     return {
         "schema_version": RESULTS_SCHEMA_VERSION,
         "kind": "resilbench-result",

@@ -101,11 +101,13 @@ def train(
     frame_stack: int,
     evaluate_fn: Callable[[], np.ndarray],
     on_step: Callable[[int, dict[str, Any]], None] | None = None,
+    on_metrics: Callable[[int, dict[str, np.ndarray], np.ndarray], None] | None = None,
 ) -> list[MemberLog]:
     """Train ``agent``'s members on vector env ``env`` (one sub-env per member, same-step autoreset).
 
     ``evaluate_fn()`` returns each member's mean evaluation return under the
     training interference; it is called every ``protocol.eval_every_steps``.
+    ``on_metrics(step, metrics, active)`` receives every step's training scalars (for the recorder).
     """
     n = agent.n_members
     logs = [MemberLog() for _ in range(n)]
@@ -150,6 +152,8 @@ def train(
         # Bookkeeping is vectorised over members; Python loops run only over the few that change state.
         problems = _divergence(out.q_values, metrics, n)
         last_metrics = {name: np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)) for name, v in metrics.items()}
+        if on_metrics is not None:
+            on_metrics(step, last_metrics, active.copy())
         for k in np.flatnonzero(active & (problems != "")):
             stop(int(k), str(problems[k]))
         member_steps += active

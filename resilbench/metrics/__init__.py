@@ -12,58 +12,68 @@
   :func:`median`, :func:`mean`, :func:`probability_of_improvement`,
   :func:`probability_of_improvement_estimate`, :func:`stratified_bootstrap`.
 
-Names are imported from their modules (``resilbench.metrics.clever_q``, ...)
-on first use, so ``import resilbench.metrics`` loads neither torch nor scipy.
+Every name is imported here, none of them pulls in torch or scipy (those load
+inside the functions that need them), so ``import resilbench.metrics`` stays
+cheap. Submodules are named after the metric they hold; importing the names
+here keeps ``resilbench.metrics.clever_q`` the function even after the
+submodule of the same name has been imported.
 """
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from resilbench.metrics.intervals import Estimate, mean_interval
+from resilbench.metrics.returns import (
+    LearningCurve,
+    episodes_to_target,
+    learning_curve,
+    mean_return,
+    mean_return_by_condition,
+    moving_average,
+    steps_to_target,
+)
+from resilbench.metrics.clever_q import CleverQResult, clever_q
+from resilbench.metrics.ac_rate import ACRate, ac_rate, greedy_actions
+from resilbench.metrics.label_accuracy import LabelAccuracy, label_accuracy
+from resilbench.metrics.treatment import RefutationReport, TreatmentEffects, refute_ate, treatment_effects
+from resilbench.metrics.significance import SignificanceTest, significance_test
+from resilbench.metrics.aggregate import (
+    aggregate_estimates,
+    iqm,
+    mean,
+    median,
+    probability_of_improvement,
+    probability_of_improvement_estimate,
+    stratified_bootstrap,
+)
 
-_EXPORTS = {
-    "Estimate": "intervals",
-    "mean_interval": "intervals",
-    "mean_return": "returns",
-    "mean_return_by_condition": "returns",
-    "moving_average": "returns",
-    "episodes_to_target": "returns",
-    "steps_to_target": "returns",
-    "learning_curve": "returns",
-    "LearningCurve": "returns",
-    "clever_q": "clever_q",
-    "CleverQResult": "clever_q",
-    "ac_rate": "ac_rate",
-    "ACRate": "ac_rate",
-    "greedy_actions": "ac_rate",
-    "label_accuracy": "label_accuracy",
-    "LabelAccuracy": "label_accuracy",
-    "treatment_effects": "treatment",
-    "TreatmentEffects": "treatment",
-    "refute_ate": "treatment",
-    "RefutationReport": "treatment",
-    "significance_test": "significance",
-    "SignificanceTest": "significance",
-    "aggregate_estimates": "aggregate",
-    "iqm": "aggregate",
-    "median": "aggregate",
-    "mean": "aggregate",
-    "probability_of_improvement": "aggregate",
-    "probability_of_improvement_estimate": "aggregate",
-    "stratified_bootstrap": "aggregate",
-}
-
-__all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str) -> Any:
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'resilbench.metrics' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"resilbench.metrics.{module}"), name)
-    globals()[name] = value  # later lookups skip __getattr__
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__all__ = [
+    "Estimate",
+    "mean_interval",
+    "LearningCurve",
+    "episodes_to_target",
+    "learning_curve",
+    "mean_return",
+    "mean_return_by_condition",
+    "moving_average",
+    "steps_to_target",
+    "CleverQResult",
+    "clever_q",
+    "ACRate",
+    "ac_rate",
+    "greedy_actions",
+    "LabelAccuracy",
+    "label_accuracy",
+    "RefutationReport",
+    "TreatmentEffects",
+    "refute_ate",
+    "treatment_effects",
+    "SignificanceTest",
+    "significance_test",
+    "aggregate_estimates",
+    "iqm",
+    "mean",
+    "median",
+    "probability_of_improvement",
+    "probability_of_improvement_estimate",
+    "stratified_bootstrap",
+]

@@ -34,11 +34,13 @@ import math
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Literal, NamedTuple
+from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
 import numpy as np
-import torch
 from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    import torch
 
 from resilbench.errors import ConfigError
 from resilbench.metrics.intervals import Estimate, IntervalMethod, check_confidence, finite_or_none, mean_interval
@@ -205,6 +207,8 @@ class CleverQResult:
 
 
 def _as_states(states: ArrayLike | torch.Tensor) -> torch.Tensor:
+    import torch
+
     if isinstance(states, torch.Tensor):
         x = states.detach()
         return x if x.is_floating_point() else x.float()
@@ -212,6 +216,8 @@ def _as_states(states: ArrayLike | torch.Tensor) -> torch.Tensor:
 
 
 def _forward(q_fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor, chunk: int) -> np.ndarray:
+    import torch
+
     with torch.no_grad():
         parts = [q_fn(x[i : i + chunk]) for i in range(0, len(x), chunk)]
     q = torch.cat(parts).double().cpu().numpy()
@@ -226,6 +232,8 @@ def _in_scaled_units(
     q_fn: Callable[[torch.Tensor], torch.Tensor], scale: torch.Tensor
 ) -> Callable[[torch.Tensor], torch.Tensor]:
     """``u -> q_fn(scale * u)``: Q as a function of the state in units of ``scale``."""
+    import torch
+
     return lambda u: q_fn(u * scale)
 
 
@@ -242,6 +250,8 @@ def _gradient_norms(
     ``g_a`` of each row only depends on that row's input, so the gradient of
     the batch sum is the batch of per-row gradients: one backward per action.
     """
+    import torch
+
     out = torch.zeros(len(points), num_actions, dtype=torch.float64)
     y = points.requires_grad_(True)
     with torch.enable_grad():
@@ -277,6 +287,8 @@ def _gradient_maxima(
     States whose actions all tie are skipped (their score is 0). ``bounds``:
     per-element ``(low, high)`` arrays the samples are clipped into.
     """
+    import torch
+
     n_states, state_shape = len(x), tuple(x.shape[1:])
     dim = math.prod(state_shape)
     if chunk_points is None:
@@ -365,6 +377,8 @@ def clever_q(
     States whose actions all tie score 0: any perturbation may change the argmax.
     A constant ``g_a`` (``L = 0``) imposes no limit, so the score is ``R``.
     """
+    import torch
+
     p = parse_norm(norm)
     if n_batches < 3:
         raise ConfigError(f"n_batches must be >= 3 to fit a 3-parameter Weibull, got {n_batches}")

@@ -363,22 +363,23 @@ class Recorder:
             self._style(rollout, b)
             rollout.styled = True
         n = len(b["t"])
-        index = [
-            rr.TimeColumn(E.STEP, sequence=np.asarray(b["t"])),
-            rr.TimeColumn(E.EPISODE, sequence=np.full(n, rollout.episode)),
-        ]
 
-        def scalars(pattern: str, values: Any, at: list[Any] | None = None, **extra: Any) -> None:
-            idx = index if at is None else [rr.TimeColumn(E.STEP, sequence=np.asarray(at)),
-                                           rr.TimeColumn(E.EPISODE, sequence=np.full(len(at), rollout.episode))]
-            rec.send_columns(rollout.path(pattern, **extra), indexes=idx, columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)))
+        def index(steps: list[int]) -> list[Any]:
+            return [rr.TimeColumn(E.STEP, sequence=np.asarray(steps)),
+                    rr.TimeColumn(E.EPISODE, sequence=np.full(len(steps), rollout.episode))]
+
+        every_step = index(b["t"])
+
+        def scalars(pattern: str, values: Any, steps: list[int] | None = None, **extra: Any) -> None:
+            rec.send_columns(rollout.path(pattern, **extra), indexes=every_step if steps is None else index(steps),
+                             columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)))
 
         if self.observation == "pixels":
-            self._send_frames(rollout.path(E.OBS_CORRUPTED), index, b["obs"])
-            self._send_frames(rollout.path(E.OBS_CLEAN), index, b["clean_obs"])
+            self._send_frames(rollout.path(E.OBS_CORRUPTED), every_step, b["obs"])
+            self._send_frames(rollout.path(E.OBS_CLEAN), every_step, b["clean_obs"])
             if b["saliency"]:
-                layers = np.stack(b["saliency"])
-                rec.send_columns(rollout.path(E.OBS_SALIENCY), indexes=index, columns=rr.Image.columns(buffer=layers.reshape(n, -1)))
+                layers = np.stack(b["saliency"]).reshape(n, -1)
+                rec.send_columns(rollout.path(E.OBS_SALIENCY), indexes=every_step, columns=rr.Image.columns(buffer=layers))
         else:
             corrupted = np.stack([np.asarray(o, dtype=np.float64).reshape(-1) for o in b["obs"]])
             clean = np.stack([np.asarray(o, dtype=np.float64).reshape(-1) for o in b["clean_obs"]])
@@ -389,17 +390,13 @@ class Recorder:
         if rollout.predicts_labels:
             scalars(E.INTERFERENCE_PREDICTED, b["predicted"])
         if b["type"]:
-            rec.send_columns(
-                rollout.path(E.INTERFERENCE_TYPE),
-                indexes=[rr.TimeColumn(E.STEP, sequence=np.asarray(b["type_t"])),
-                         rr.TimeColumn(E.EPISODE, sequence=np.full(len(b["type_t"]), rollout.episode))],
-                columns=rr.TextLog.columns(text=b["type"]),
-            )
+            rec.send_columns(rollout.path(E.INTERFERENCE_TYPE), indexes=index(b["type_t"]),
+                             columns=rr.TextLog.columns(text=b["type"]))
         scalars(E.Q_VALUES, np.stack(b["q"]))
         scalars(E.ACTION_CHOSEN, b["chosen"])
         scalars(E.ACTION_CLEAN, b["clean_action"])
         if b["mismatch"]:
-            scalars(E.ACTION_MISMATCH, b["mismatch"], at=b["mismatch_t"])
+            scalars(E.ACTION_MISMATCH, b["mismatch"], steps=b["mismatch_t"])
         scalars(E.REWARD, b["reward"])
         scalars(E.RETURN, b["return"])
 
