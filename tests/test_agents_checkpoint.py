@@ -60,7 +60,7 @@ def test_a_loaded_agent_acts_like_the_saved_one(cls, tmp_path):
     assert type(rebuilt) is cls and rebuilt.config == saved.config
     for agent in (loaded, rebuilt):
         got = [act_sequence(agent, explore) for explore in (True, False)]
-        for (a1, q1, p1), (a2, q2, p2) in zip(expected[0] + expected[1], got[0] + got[1]):
+        for (a1, q1, p1), (a2, q2, p2) in zip(expected[0] + expected[1], got[0] + got[1], strict=True):
             np.testing.assert_array_equal(a1, a2)
             np.testing.assert_array_equal(q1, q2)
             if p1 is not None:

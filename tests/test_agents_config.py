@@ -15,14 +15,34 @@ from resilbench.errors import ConfigError
 from resilbench.registry import EnvSpec
 
 AGENT_IDS = [
-    "dqn-v0", "ddqn-v0", "dueling-v0", "per-v0", "noisynet-v0", "dqn-cf-v0", "dqn-cf2h-v0", "dqn-sa-v0",
-    "ciq-v0", "ciq-b1-v0", "ciq-b2-v0", "ciq-b3-v0",
+    "dqn-v0",
+    "ddqn-v0",
+    "dueling-v0",
+    "per-v0",
+    "noisynet-v0",
+    "dqn-cf-v0",
+    "dqn-cf2h-v0",
+    "dqn-sa-v0",
+    "ciq-v0",
+    "ciq-b1-v0",
+    "ciq-b2-v0",
+    "ciq-b3-v0",
 ]
 
 
 def test_strings_are_coerced_to_field_types():
-    cfg = build_config(LabelConfig, {"buffer_size": "1e5", "hidden": "64,64", "lr": "5e-4", "double": "true",
-                                      "loss": "mse", "label_mode": "sample", "batch_size": 16})
+    cfg = build_config(
+        LabelConfig,
+        {
+            "buffer_size": "1e5",
+            "hidden": "64,64",
+            "lr": "5e-4",
+            "double": "true",
+            "loss": "mse",
+            "label_mode": "sample",
+            "batch_size": 16,
+        },
+    )
     assert cfg.buffer_size == 100_000 and isinstance(cfg.buffer_size, int)
     assert cfg.hidden == (64, 64) and cfg.lr == 5e-4 and cfg.double is True
     assert cfg.loss == "mse" and cfg.label_mode == "sample" and cfg.batch_size == 16
@@ -100,12 +120,24 @@ def test_make_agent_merges_env_defaults_and_user_options():
 
 
 def test_make_agent_refuses_continuous_actions_and_names_the_discretize_option():
-    raw = EnvSpec("test/pendulum-v0", "gymnasium:make", "Pendulum for a test", observation="vector",
-                  action_space="continuous", kwargs={"id": "Pendulum-v1", "discretize": None})
+    raw = EnvSpec(
+        "test/pendulum-v0",
+        "gymnasium:make",
+        "Pendulum for a test",
+        observation="vector",
+        action_space="continuous",
+        kwargs={"id": "Pendulum-v1", "discretize": None},
+    )
     with pytest.raises(ConfigError, match="discretize=bins3"):
         make_agent("dqn-v0", raw, [0])
-    bare = EnvSpec("test/pendulum-v0", "gymnasium:make", "Pendulum for a test", observation="vector",
-                   action_space="continuous", kwargs={"id": "Pendulum-v1"})
+    bare = EnvSpec(
+        "test/pendulum-v0",
+        "gymnasium:make",
+        "Pendulum for a test",
+        observation="vector",
+        action_space="continuous",
+        kwargs={"id": "Pendulum-v1"},
+    )
     with pytest.raises(ConfigError, match="continuous actions"):
         make_agent("dqn-v0", bare, [0])
 

@@ -41,10 +41,12 @@ def batch(s=1, b=2, labels=None, next_labels=None, actions=None, rewards=None, t
     zeros = np.zeros((s, b, M, 2), np.float32)
     lab = np.zeros((s, b, M), np.int16) if labels is None else np.asarray(labels, np.int16)
     return Batch(
-        states=zeros, labels=lab,
+        states=zeros,
+        labels=lab,
         actions=np.zeros((s, b), np.int64) if actions is None else np.asarray(actions, np.int64),
         rewards=np.zeros((s, b), np.float32) if rewards is None else np.asarray(rewards, np.float32),
-        next_states=zeros.copy(), next_labels=lab.copy() if next_labels is None else np.asarray(next_labels, np.int16),
+        next_states=zeros.copy(),
+        next_labels=lab.copy() if next_labels is None else np.asarray(next_labels, np.int16),
         terminated=np.zeros((s, b), np.float32) if terminated is None else np.asarray(terminated, np.float32),
         slots=np.zeros((s, b), np.int64),
     )
@@ -155,7 +157,9 @@ def test_dqn_cf_trains_the_classifier_with_bce_on_the_current_label():
 def test_dqn_cf2h_switches_heads_by_label_and_targets_use_the_next_label():
     agent = make(DQNCF2HAgent, gamma=1.0, lr=1e-9)
     for model in (agent.model, agent.target_model):
-        set_constant([*model.q_net.body.layers, model.q_net.head], [1.0, 2.0, 30.0, 40.0])  # clean (1, 2), interfered (30, 40)
+        set_constant(
+            [*model.q_net.body.layers, model.q_net.head], [1.0, 2.0, 30.0, 40.0]
+        )  # clean (1, 2), interfered (30, 40)
     states = torch.zeros(1, 2, M, 2)
     q = agent.q_values(states, torch.tensor([[[0, 0, 0], [0, 0, 1]]]))
     assert q[0].tolist() == [[1.0, 2.0], [30.0, 40.0]]
@@ -272,7 +276,7 @@ def test_ciq_state_concatenates_latents_and_labels():
             layer.weight.zero_()
             layer.bias.zero_()
         for j in range(M):
-            agent.model.f2.layers[0].weight[0, j * 4 + 3, 0] = 2.0 ** j
+            agent.model.f2.layers[0].weight[0, j * 4 + 3, 0] = 2.0**j
         agent.model.f2.layers[1].weight[0, 0, 0] = 1.0
     q = agent.q_values(torch.zeros(1, 1, M, 2), torch.tensor([[[1, 0, 1]]]))
     assert q[0, 0, 0].item() == pytest.approx(1.0 + 4.0)  # labels 1, 0, 1 of the frames in order
@@ -283,8 +287,9 @@ def test_ciq_loss_terms_by_hand():
     # two transitions: clean -> interfered (a = 1, r = 1) and interfered -> clean (a = 0, r = 2, terminal)
     labels = [[[0, 0, 0], [1, 0, 1]]]
     next_labels = [[[0, 0, 1], [0, 1, 0]]]
-    metrics = agent.update(batch(b=2, labels=labels, next_labels=next_labels, actions=[[1, 0]],
-                                 rewards=[[1.0, 2.0]], terminated=[[0, 1]]))
+    metrics = agent.update(
+        batch(b=2, labels=labels, next_labels=next_labels, actions=[[1, 0]], rewards=[[1.0, 2.0]], terminated=[[0, 1]])
+    )
     # sample 1: clean head f3 = (0, 10), Q(s, 1) = 10; next is interfered: max f2 = 10; y = 1 + 0.9 * 10
     # sample 2: interfered head f2 = (10, 0), Q(s, 0) = 10; terminal: y = 2
     td = (huber(10.0 - 10.0) + huber(2.0 - 10.0)) / 2
@@ -292,8 +297,9 @@ def test_ciq_loss_terms_by_hand():
     assert metrics["losses/label"][0] == pytest.approx(math.log(2.0))  # p = 0.5 on every frame
     p = 1.0 / (1.0 + math.exp(-1.5))
     set_constant(agent.model.f_i.layers, [0.0, 1.5])  # BCE over all M frames: 2 of the 6 labels are 1
-    metrics = agent.update(batch(b=2, labels=labels, next_labels=next_labels, actions=[[1, 0]],
-                                 rewards=[[1.0, 2.0]], terminated=[[0, 1]]))
+    metrics = agent.update(
+        batch(b=2, labels=labels, next_labels=next_labels, actions=[[1, 0]], rewards=[[1.0, 2.0]], terminated=[[0, 1]])
+    )
     bce = -(2 * math.log(p) + 4 * math.log(1 - p)) / 6
     assert metrics["losses/label"][0] == pytest.approx(bce, rel=1e-5)
 

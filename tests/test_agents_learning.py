@@ -52,7 +52,9 @@ class CartPoleLoop:
         if done.any():
             frame[done] = np.stack(info["final_obs"][done])
         next_states = np.concatenate([self.states[:, 1:], frame[:, None]], axis=1)
-        metrics = self.agent.observe(self.states, self.labels, out.actions, reward, next_states, self.labels, terminated)
+        metrics = self.agent.observe(
+            self.states, self.labels, out.actions, reward, next_states, self.labels, terminated
+        )
         self.states = next_states
         if done.any():
             self.states[done] = obs[done][:, None]
@@ -136,7 +138,7 @@ def episodes_to_solve(agent_id, seeds):
         step += 1
         if step % EVAL_EVERY == 0:
             todo = [k for k, s in enumerate(solved) if s is None and loop.episodes[k] <= MAX_EPISODES]
-            for k, score in zip(todo, greedy_returns(agent, todo)):
+            for k, score in zip(todo, greedy_returns(agent, todo), strict=True):
                 if score >= TARGET:
                     solved[k] = int(loop.episodes[k])
     return solved

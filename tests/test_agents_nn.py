@@ -62,8 +62,13 @@ def test_pixel_agents_store_uint8_frames_and_learn():
     obs = spaces.Box(0, 255, (36, 40), np.uint8)
     rng = np.random.default_rng(0)
     for cls in (DQNAgent, CIQAgent):
-        agent = cls(obs, spaces.Discrete(2), seeds=[0, 1], frame_stack=2,
-                    config={"encoder": "conv", "hidden": (16,), "learning_starts": 3, "batch_size": 4, "threads": 0})
+        agent = cls(
+            obs,
+            spaces.Discrete(2),
+            seeds=[0, 1],
+            frame_stack=2,
+            config={"encoder": "conv", "hidden": (16,), "learning_starts": 3, "batch_size": 4, "threads": 0},
+        )
         assert agent.replay.frames.dtype == np.uint8
         states = rng.integers(0, 256, (2, 2, 36, 40), dtype=np.uint8)
         labels = np.zeros((2, 2), np.int64)

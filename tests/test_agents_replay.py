@@ -14,10 +14,19 @@ M = 3
 
 def episodes(rng, n_members, steps, pad="first", max_len=9):
     """Transitions of random episodes per member, stacked as the harness does, in lockstep."""
-    frames = lambda: rng.normal(size=(n_members, 2)).astype(np.float32)  # noqa: E731
-    labels = lambda: rng.integers(0, 2, n_members)  # noqa: E731
+
+    def frames():
+        return rng.normal(size=(n_members, 2)).astype(np.float32)
+
+    def labels():
+        return rng.integers(0, 2, n_members)
+
     x, i = frames(), labels()
-    state = np.repeat(x[:, None], M, axis=1) if pad == "first" else np.concatenate([np.zeros((n_members, M - 1, 2), np.float32), x[:, None]], 1)
+    state = (
+        np.repeat(x[:, None], M, axis=1)
+        if pad == "first"
+        else np.concatenate([np.zeros((n_members, M - 1, 2), np.float32), x[:, None]], 1)
+    )
     state_labels = np.repeat(i[:, None], M, axis=1)
     left = rng.integers(1, max_len, n_members)
     out = []
@@ -28,8 +37,17 @@ def episodes(rng, n_members, steps, pad="first", max_len=9):
         left -= 1
         done = left == 0
         terminated = done & (rng.random(n_members) < 0.5)
-        out.append((state, state_labels, rng.integers(0, 4, n_members), rng.normal(size=n_members).astype(np.float32),
-                    next_state, next_labels, terminated))
+        out.append(
+            (
+                state,
+                state_labels,
+                rng.integers(0, 4, n_members),
+                rng.normal(size=n_members).astype(np.float32),
+                next_state,
+                next_labels,
+                terminated,
+            )
+        )
         state, state_labels = next_state.copy(), next_labels.copy()
         if done.any():  # reset: a new first frame fills the stack
             rx, ri = frames(), labels()
@@ -101,15 +119,17 @@ def test_a_state_that_is_not_a_sliding_window_is_refused():
 
 
 def _filled_per(alpha=1.0, beta=0.5, n=1, capacity=4):
+    """A full prioritized replay of one long episode, and the episode's next transition."""
     replay = PrioritizedReplay(n, capacity, (2,), M, np.float32, alpha=alpha, beta=beta, eps=1e-6)
     rng = np.random.default_rng(4)
-    for t in episodes(rng, n, capacity, max_len=100):
+    stream = episodes(rng, n, capacity + 1, max_len=1000)
+    for t in stream[:-1]:
         replay.add(*t)
-    return replay
+    return replay, stream[-1]
 
 
 def test_prioritized_sampling_follows_priorities():
-    replay = _filled_per(alpha=1.0)
+    replay, _ = _filled_per(alpha=1.0)
     replay.update_priorities(np.arange(4)[None], np.array([[1.0, 2.0, 3.0, 4.0]]) - 1e-6)
     assert replay.tree[0, 1] == pytest.approx(10.0)  # the root holds the total
     stream = MemberStreams([0], "replay")
@@ -120,7 +140,7 @@ def test_prioritized_sampling_follows_priorities():
 
 
 def test_prioritized_weights_are_normalised_by_the_batch_max():
-    replay = _filled_per(alpha=0.5, beta=0.4)
+    replay, _ = _filled_per(alpha=0.5, beta=0.4)
     td = np.array([[3.0, 0.0, 8.0, 1.0]])
     replay.update_priorities(np.arange(4)[None], td)
     priority = (np.abs(td[0]) + 1e-6) ** 0.5
@@ -132,10 +152,10 @@ def test_prioritized_weights_are_normalised_by_the_batch_max():
 
 
 def test_new_transitions_get_the_largest_priority_and_dropped_ones_none():
-    replay = _filled_per(alpha=1.0, capacity=4)
+    replay, following = _filled_per(alpha=1.0, capacity=4)
     replay.update_priorities(np.array([[0, 1]]), np.array([[5.0, 0.5]]))
+    replay.add(*following)  # overwrites slot 0
     rng = np.random.default_rng(5)
-    replay.add(*episodes(rng, 1, 1, max_len=100)[0])  # overwrites slot 0
     leaves = replay.tree[0, replay.leaves : replay.leaves + 4]
     assert leaves[0] == pytest.approx(5.0 + 1e-6)  # max priority seen so far
     assert leaves[1] == pytest.approx(0.5 + 1e-6)

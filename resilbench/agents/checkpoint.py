@@ -65,7 +65,9 @@ def read_checkpoint(path: str | os.PathLike[str]) -> tuple[dict[str, Any], dict[
     except (SafetensorError, OSError, ValueError) as exc:
         raise ResilbenchError(f"{os.fspath(path)!r} is not a readable safetensors checkpoint: {exc}") from None
     if metadata.get("format") != FORMAT:
-        raise ResilbenchError(f"{os.fspath(path)!r} is not a resilbench agent checkpoint (format {metadata.get('format')!r})")
+        raise ResilbenchError(
+            f"{os.fspath(path)!r} is not a resilbench agent checkpoint (format {metadata.get('format')!r})"
+        )
     return tensors, metadata
 
 
@@ -76,14 +78,15 @@ def load_checkpoint(agent: Agent, path: str | os.PathLike[str]) -> None:
     for name in ("class", "seeds", "frame_stack", "frame_shape", "num_actions"):
         if name in expected and metadata.get(name) != expected[name]:
             raise ResilbenchError(
-                f"checkpoint {os.fspath(path)!r} has {name}={metadata.get(name)} but the agent has {name}={expected[name]}"
+                f"checkpoint {os.fspath(path)!r} has {name}={metadata.get(name)} "
+                f"but the agent has {name}={expected[name]}"
             )
     state = agent.state_dict()
     for name, tensor in tensors.items():
         if name in state and tuple(state[name].shape) != tuple(tensor.shape):
             raise ResilbenchError(
-                f"checkpoint {os.fspath(path)!r}: {name} has shape {tuple(tensor.shape)}, the agent {tuple(state[name].shape)} "
-                "(saved with another config?)"
+                f"checkpoint {os.fspath(path)!r}: {name} has shape {tuple(tensor.shape)}, "
+                f"the agent {tuple(state[name].shape)} (saved with another config?)"
             )
     agent.load_state_dict(tensors)
 
@@ -103,7 +106,9 @@ def load_agent(path: str | os.PathLike[str], *, device: str | None = None) -> Ag
         seeds, frame_stack = json.loads(metadata["seeds"]), json.loads(metadata["frame_stack"])
         num_actions = json.loads(metadata["num_actions"])
     except (KeyError, ValueError, ImportError, AttributeError) as exc:
-        raise ResilbenchError(f"checkpoint {os.fspath(path)!r} lacks what is needed to rebuild its agent: {exc}") from None
+        raise ResilbenchError(
+            f"checkpoint {os.fspath(path)!r} lacks what is needed to rebuild its agent: {exc}"
+        ) from None
     if device is not None:
         config["device"] = device
     if dtype == np.uint8:

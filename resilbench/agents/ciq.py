@@ -112,7 +112,9 @@ class CIQModel(nn.Module):
         s, b, m = states.shape[:3]
         return interference_logit(self.f_i.forward(self._latents(states, idx), idx)).view(s, b, m)
 
-    def forward(self, states: Tensor, labels: Tensor | None, idx: Tensor | None = None, pick: LabelPick | None = None) -> QOutput:
+    def forward(
+        self, states: Tensor, labels: Tensor | None, idx: Tensor | None = None, pick: LabelPick | None = None
+    ) -> QOutput:
         s, b, m = states.shape[:3]
         z = self._latents(states, idx)
         logits = interference_logit(self.f_i.forward(z, idx)).view(s, b, m)
@@ -137,8 +139,14 @@ class CIQAgent(DQNAgent):
 
     def build_model(self, generators: Sequence[torch.Generator]) -> nn.Module:
         return CIQModel(
-            generators, self.frame_shape, self.frame_stack, self.num_actions, self.config,
-            scale=self.scale, concat_labels=self.concat_labels, two_heads=self.two_heads,
+            generators,
+            self.frame_shape,
+            self.frame_stack,
+            self.num_actions,
+            self.config,
+            scale=self.scale,
+            concat_labels=self.concat_labels,
+            two_heads=self.two_heads,
         )
 
 

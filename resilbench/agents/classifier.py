@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -41,7 +41,12 @@ class LabelClassifier(nn.Module):
     """
 
     def __init__(
-        self, generators: Sequence[torch.Generator], frame_shape: tuple[int, ...], frame_stack: int, config: LabelConfig, scale: float
+        self,
+        generators: Sequence[torch.Generator],
+        frame_shape: tuple[int, ...],
+        frame_stack: int,
+        config: LabelConfig,
+        scale: float,
     ) -> None:
         super().__init__()
         self.encoder = FrameEncoder(generators, config.encoder, frame_shape, frame_stack, scale)
@@ -64,7 +69,9 @@ class ClassifierQModel(nn.Module):
     def label_logits(self, states: Tensor, idx: Tensor | None = None) -> Tensor:
         return self.classifier(states, idx)
 
-    def forward(self, states: Tensor, labels: Tensor | None, idx: Tensor | None = None, pick: LabelPick | None = None) -> QOutput:
+    def forward(
+        self, states: Tensor, labels: Tensor | None, idx: Tensor | None = None, pick: LabelPick | None = None
+    ) -> QOutput:
         logits = self.classifier(states, idx)
         label = labels[..., -1] if labels is not None else pick(torch.sigmoid(logits))[..., 0]
         return QOutput(self.q_net.q(states, idx, label), logits, label)
@@ -77,11 +84,17 @@ class DQNCFAgent(DQNAgent):
     uses_true_labels = True
     trains_label_predictor = True
     #: how the Q-network uses the label (see :class:`QNetwork`)
-    q_net_options: dict[str, Any] = {"label_input": True}
+    q_net_options: ClassVar[dict[str, Any]] = {"label_input": True}
 
     def build_model(self, generators: Sequence[torch.Generator]) -> nn.Module:
         q_net = QNetwork(
-            generators, self.frame_shape, self.frame_stack, self.num_actions, self.config, scale=self.scale, **self.q_net_options
+            generators,
+            self.frame_shape,
+            self.frame_stack,
+            self.num_actions,
+            self.config,
+            scale=self.scale,
+            **self.q_net_options,
         )
         classifier = LabelClassifier(generators, self.frame_shape, self.frame_stack, self.config, self.scale)
         return ClassifierQModel(q_net, classifier)
@@ -90,13 +103,13 @@ class DQNCFAgent(DQNAgent):
 class DQNCF2HAgent(DQNCFAgent):
     """DQN-CF2H: a shared trunk on ``s'_t`` and two Q heads switched by the label (appendix D)."""
 
-    q_net_options = {"two_heads": True}
+    q_net_options: ClassVar[dict[str, Any]] = {"two_heads": True}
 
 
 class DQNSAAgent(DQNCFAgent):
     """DQN-SA: hold the last action taken on an uninterfered frame while the current frame is interfered."""
 
-    q_net_options: dict[str, Any] = {}
+    q_net_options: ClassVar[dict[str, Any]] = {}
 
     def __init__(self, observation_space: Any, action_space: Any, **kwargs: Any) -> None:
         super().__init__(observation_space, action_space, **kwargs)
@@ -153,8 +166,15 @@ class NoisyNetAgent(DQNCFAgent):
 
     def build_model(self, generators: Sequence[torch.Generator]) -> nn.Module:
         q_net = QNetwork(
-            generators, self.frame_shape, self.frame_stack, self.num_actions, self.config,
-            scale=self.scale, noisy=True, sigma0=self.config.sigma0, label_input=True,
+            generators,
+            self.frame_shape,
+            self.frame_stack,
+            self.num_actions,
+            self.config,
+            scale=self.scale,
+            noisy=True,
+            sigma0=self.config.sigma0,
+            label_input=True,
         )
         classifier = LabelClassifier(generators, self.frame_shape, self.frame_stack, self.config, self.scale)
         return ClassifierQModel(q_net, classifier)

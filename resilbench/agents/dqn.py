@@ -152,7 +152,9 @@ class QNetwork(nn.Module):
         self.body = BatchedMLP(generators, sizes, relu_last=True, noisy=noisy, sigma0=sigma0)
         outputs = num_actions * (2 if two_heads else 1) + int(dueling)
         last = config.hidden[-1]
-        self.head = NoisyBatchedLinear(generators, last, outputs, sigma0) if noisy else BatchedLinear(generators, last, outputs)
+        self.head = (
+            NoisyBatchedLinear(generators, last, outputs, sigma0) if noisy else BatchedLinear(generators, last, outputs)
+        )
 
     def q(self, states: Tensor, idx: Tensor | None = None, label: Tensor | None = None) -> Tensor:
         """Q-values ``(S, B, A)``; ``label`` ``(S, B)`` is needed with ``label_input`` or ``two_heads``."""
@@ -211,7 +213,9 @@ class DQNAgent(Agent):
             )
         if len(seeds) < 1 or frame_stack < 1:
             raise ConfigError("an agent needs at least one seed and frame_stack >= 1")
-        self.config = config if isinstance(config, self.Config) else build_config(self.Config, config, owner=type(self).__name__)
+        self.config = (
+            config if isinstance(config, self.Config) else build_config(self.Config, config, owner=type(self).__name__)
+        )
         if self.config.threads:
             torch.set_num_threads(self.config.threads)
         self.seeds = [int(s) for s in seeds]
@@ -250,7 +254,9 @@ class DQNAgent(Agent):
         return QNetwork(generators, self.frame_shape, self.frame_stack, self.num_actions, self.config, scale=self.scale)
 
     def build_replay(self) -> FrameReplay:
-        return FrameReplay(self.n_members, self.config.buffer_size, self.frame_shape, self.frame_stack, self.frame_dtype)
+        return FrameReplay(
+            self.n_members, self.config.buffer_size, self.frame_shape, self.frame_stack, self.frame_dtype
+        )
 
     def adjust_actions(self, actions: np.ndarray, out: QOutput) -> np.ndarray:
         """Hook applied to the chosen actions ``(S,)`` of :meth:`act`; default: unchanged."""
@@ -290,13 +296,17 @@ class DQNAgent(Agent):
     def _set_noise(self, which: int, normals: np.ndarray | None) -> None:
         """Noise for the online (0) or target (1) model: fresh draws ``(S, n)`` or ``None`` (mean weights)."""
         if self._noise_size:
-            set_noise(self._noisy[which], None if normals is None else torch.as_tensor(normals, dtype=torch.float32, device=self.device))
+            set_noise(
+                self._noisy[which],
+                None if normals is None else torch.as_tensor(normals, dtype=torch.float32, device=self.device),
+            )
 
     def _fresh_noise(self) -> np.ndarray:
         return self.streams["noise"].normal((self._noise_size,))
 
-    def _tensor(self, array: np.ndarray, dtype: torch.dtype | None = None) -> Tensor:
-        return torch.as_tensor(array, dtype=dtype, device=self.device)
+    def _tensor(self, array: np.ndarray) -> Tensor:
+        tensor = torch.from_numpy(array)  # no copy; a third of torch.as_tensor's cost
+        return tensor if self.device.type == "cpu" else tensor.to(self.device)
 
     def _label_tensor(self, labels: Any) -> Tensor:
         """Binary float labels: 1 where a frame is interfered (label > 0)."""
@@ -305,7 +315,7 @@ class DQNAgent(Agent):
     def _state_tensor(self, states: Any) -> Tensor:
         if isinstance(states, Tensor):
             return states.to(self.device)
-        return torch.as_tensor(np.asarray(states, dtype=self.frame_dtype), device=self.device)
+        return self._tensor(np.asarray(states, dtype=self.frame_dtype))
 
     # ----------------------------------------------------------------- the Agent interface
 
@@ -386,7 +396,9 @@ class DQNAgent(Agent):
             scalars.append(((out.label_logits > 0).to(torch.float32) == truth).to(torch.float32).mean(dim=(1, 2)))
             names.append("charts/label_accuracy")
             if self.trains_label_predictor:
-                loss_label = F.binary_cross_entropy_with_logits(out.label_logits, truth, reduction="none").mean(dim=(1, 2))
+                loss_label = F.binary_cross_entropy_with_logits(out.label_logits, truth, reduction="none").mean(
+                    dim=(1, 2)
+                )
                 loss = loss + cfg.lam * loss_label
                 scalars.append(loss_label)
                 names.append("losses/label")
@@ -405,7 +417,7 @@ class DQNAgent(Agent):
         if isinstance(self.replay, PrioritizedReplay):
             self.replay.update_priorities(batch.slots, (target - q_taken).detach().cpu().numpy())
         values = torch.stack(scalars).detach().cpu().numpy()
-        return dict(zip(names, values))
+        return dict(zip(names, values, strict=True))
 
     def q_values(
         self, states: Any, labels: Any | None = None, *, members: Sequence[int] | None = None, soft_switch: bool = False
@@ -414,9 +426,7 @@ class DQNAgent(Agent):
         x = self._state_tensor(states)
         expected = self.n_members if index is None else len(index)
         if x.dim() != 3 + len(self.frame_shape) or x.shape[0] != expected:
-            raise ConfigError(
-                f"q_values: states must be (S', B, M, *frame) with S' = {expected}, got {tuple(x.shape)}"
-            )
+            raise ConfigError(f"q_values: states must be (S', B, M, *frame) with S' = {expected}, got {tuple(x.shape)}")
         given = self._label_tensor(labels) if labels is not None and self.uses_true_labels else None
         return self._forward(self.model, x, given, idx, index, soft=soft_switch).q
 
@@ -481,7 +491,13 @@ class DuelingAgent(DDQNAgent):
 
     def build_model(self, generators: Sequence[torch.Generator]) -> nn.Module:
         return QNetwork(
-            generators, self.frame_shape, self.frame_stack, self.num_actions, self.config, scale=self.scale, dueling=True
+            generators,
+            self.frame_shape,
+            self.frame_stack,
+            self.num_actions,
+            self.config,
+            scale=self.scale,
+            dueling=True,
         )
 
 
@@ -511,8 +527,14 @@ class PERAgent(DQNAgent):
     def build_replay(self) -> FrameReplay:
         cfg = self.config
         return PrioritizedReplay(
-            self.n_members, cfg.buffer_size, self.frame_shape, self.frame_stack, self.frame_dtype,
-            alpha=cfg.per_alpha, beta=cfg.per_beta, eps=cfg.per_eps,
+            self.n_members,
+            cfg.buffer_size,
+            self.frame_shape,
+            self.frame_stack,
+            self.frame_dtype,
+            alpha=cfg.per_alpha,
+            beta=cfg.per_beta,
+            eps=cfg.per_eps,
         )
 
 

@@ -43,7 +43,8 @@ def make_agent(
         raise ConfigError(f"{spec.id} needs at least one seed")
     if num_interference_types > 1 and not spec.multi_interference:
         raise ConfigError(
-            f"{spec.id} learns from binary labels and cannot train on {num_interference_types} interference types at once"
+            f"{spec.id} learns from binary labels and cannot train on "
+            f"{num_interference_types} interference types at once"
         )
     if spec.discrete_actions and action_space is None:
         from resilbench.envs.discretize import require_discrete

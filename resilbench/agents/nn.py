@@ -15,6 +15,7 @@ evaluates a subset of members.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 
@@ -50,7 +51,10 @@ class BatchedLinear(nn.Module):
         self.bias = nn.Parameter(_uniform(generators, (1, out_features), bound))
 
     def forward(self, x: Tensor, idx: Tensor | None = None) -> Tensor:
-        return torch.baddbmm(_pick(self.bias, idx), x, _pick(self.weight, idx))
+        params = self._parameters  # direct: Module.__getattr__ is a slow fallback, and this is the hot path
+        if idx is None:
+            return torch.baddbmm(params["bias"], x, params["weight"])
+        return torch.baddbmm(params["bias"].index_select(0, idx), x, params["weight"].index_select(0, idx))
 
 
 def _signed_sqrt(x: Tensor) -> Tensor:
@@ -137,13 +141,14 @@ class BatchedMLP(nn.Module):
         super().__init__()
         self.layers = nn.ModuleList(
             NoisyBatchedLinear(generators, a, b, sigma0) if noisy else BatchedLinear(generators, a, b)
-            for a, b in zip(sizes[:-1], sizes[1:])
+            for a, b in itertools.pairwise(sizes)
         )
         self.relu_last = relu_last
 
     def forward(self, x: Tensor, idx: Tensor | None = None) -> Tensor:
-        last = len(self.layers) - 1
-        for i, layer in enumerate(self.layers):
+        layers = self._modules["layers"]._modules.values()
+        last = len(layers) - 1
+        for i, layer in enumerate(layers):
             x = layer.forward(x, idx)  # .forward: Module.__call__ costs more than a tiny layer
             if i < last or self.relu_last:
                 x = torch.relu(x)
@@ -257,7 +262,7 @@ def flatten_parameters(module: nn.Module, names: Sequence[str], *, grads: bool) 
     flat = torch.zeros((n_members, width), dtype=like.dtype, device=like.device)
     flat_grad = torch.zeros_like(flat) if grads else None
     offset = 0
-    for p, size in zip(chosen, sizes):
+    for p, size in zip(chosen, sizes, strict=True):
         columns = slice(offset, offset + size)
         flat[:, columns] = p.detach().reshape(n_members, size)
         p.data = flat[:, columns].view(p.shape)

@@ -14,8 +14,11 @@ what makes ``buffer_size = 5e5`` with ``M = 10`` (LunarLander) or stacked
 pixels fit in memory, even for many members.
 
 Whether a state continues the previous transition is decided by comparing its
-values with the ring's newest ``M`` frames, so any history convention (padding
-with zeros or with the first frame) round-trips exactly. The frame ring holds
+values with the previous transition's successor (the ring's newest ``M``
+frames), so any history convention (padding with zeros or with the first frame)
+round-trips exactly. A transition's ``M + 1`` frames are consecutive rows that
+never wrap around the ring's end (a window that would is written afresh at the
+start of the next lap), so sampling is one ``np.take``. The frame ring holds
 ``1.5 * buffer_size + M + 1`` frames; a transition whose first frame has been
 overwritten is dropped, so when episodes are shorter than about ``2M`` steps a
 member holds fewer than ``buffer_size`` transitions.
@@ -59,10 +62,12 @@ class FrameReplay:
         # np.take on flat row numbers is ~5x faster than 2-D fancy indexing (44 vs 231 us, 64 members)
         self.frames = np.zeros((s * self.frame_capacity, *self.frame_shape), dtype=self.dtype)
         self.frame_labels = np.zeros(s * self.frame_capacity, dtype=np.int16)
-        #: absolute number of frames written per member (ring index = value % frame_capacity)
+        #: absolute number of frames written (or skipped) per member (ring index = value % frame_capacity)
         self.frames_written = np.zeros(s, dtype=np.int64)
-        #: absolute frame index of each transition's first state frame
+        #: absolute frame index of each transition's first state frame (for validity)
         self.start = np.zeros((s, n), dtype=np.int64)
+        #: row of :attr:`frames` holding it: a transition's M + 1 frames are the rows from there on
+        self.start_row = np.zeros((s, n), dtype=np.int64)
         self.actions = np.zeros((s, n), dtype=np.int64)
         self.rewards = np.zeros((s, n), dtype=np.float32)
         self.terminated = np.zeros((s, n), dtype=np.float32)
@@ -72,6 +77,7 @@ class FrameReplay:
         self.oldest = np.zeros(s, dtype=np.int64)
         self._members = np.arange(s)
         self._ring_base = self._members * self.frame_capacity
+        self._slot_base = self._members * self.capacity
         self._window = np.arange(self.frame_stack)
         self._window1 = np.arange(self.frame_stack + 1)
 
@@ -107,24 +113,35 @@ class FrameReplay:
             raise ResilbenchError("observe: next_states must be states shifted by one frame (a sliding window of M)")
         base, written = self._ring_base, self.frames_written
         if self.added:
-            newest = base[:, None] + (written[:, None] - m + self._window) % cap
-            same = (np.take(self.frames, newest, axis=0) == states).reshape(self.n_members, -1).all(axis=1)
-            continues = same & (np.take(self.frame_labels, newest) == labels).all(axis=1)
+            # the ring's newest M frames are the previous transition's successor: compare with a copy of it
+            continues = (states == self._last_states).reshape(self.n_members, -1).all(axis=1)
+            continues &= (labels == self._last_labels).all(axis=1)
         else:
             continues = np.zeros(self.n_members, dtype=bool)
-        start = np.where(continues, written - m, written)
-        restart = np.flatnonzero(~continues)
-        if restart.size:
-            rows = base[restart, None] + (written[restart, None] + self._window) % cap
+        start = written - m * continues
+        # A transition's M + 1 frames never wrap around the ring's end, so reading them needs no
+        # modulo: a window that would wrap is written afresh, at the start of the next lap if need be.
+        wraps = start % cap + m >= cap
+        if wraps.any():
+            fresh = np.where(written % cap + m < cap, written, written - written % cap + cap)
+            start = np.where(wraps, fresh, start)
+            continues &= ~wraps
+        start_row = base + start % cap
+        if not continues.all():
+            restart = np.flatnonzero(~continues)
+            rows = start_row[restart, None] + self._window
             self.frames[rows] = states[restart]
             self.frame_labels[rows] = labels[restart]
-        last = base + (start + m) % cap
+        last = start_row + m
         self.frames[last] = next_states[:, -1]
         self.frame_labels[last] = next_labels[:, -1]
         self.frames_written = start + m + 1
+        self._last_states = next_states.copy()  # the caller may reuse its array for the next state
+        self._last_labels = np.array(next_labels, copy=True)
 
         slot = self.added % self.capacity
         self.start[:, slot] = start
+        self.start_row[:, slot] = start_row
         self.actions[:, slot] = actions
         self.rewards[:, slot] = rewards
         self.terminated[:, slot] = terminated
@@ -136,8 +153,9 @@ class FrameReplay:
         """Advance each member's oldest transition past those overwritten in either ring."""
         oldest = np.maximum(self.oldest, self.added - self.capacity)
         first_frame_kept = self.frames_written - self.frame_capacity
+        flat_start = self.start.reshape(-1)
         while True:
-            stale = self.start[self._members, oldest % self.capacity] < first_frame_kept
+            stale = np.take(flat_start, self._slot_base + oldest % self.capacity) < first_frame_kept
             if not stale.any():
                 break
             self._on_drop(np.flatnonzero(stale), oldest[stale] % self.capacity)
@@ -158,20 +176,19 @@ class FrameReplay:
 
     def gather(self, slots: np.ndarray) -> Batch:
         """The transitions at ``slots`` ``(S, B)``, with states rebuilt from the frame ring."""
-        rows = self._members[:, None]
-        start = self.start[rows, slots]
-        ring_rows = self._ring_base[:, None, None] + (start[..., None] + self._window1) % self.frame_capacity
-        frames = np.take(self.frames, ring_rows, axis=0)  # (S, B, M + 1, *frame)
-        labels = np.take(self.frame_labels, ring_rows)
+        index = self._slot_base[:, None] + slots  # flat (member, slot) index
+        rows = np.take(self.start_row.reshape(-1), index)[..., None] + self._window1  # (S, B, M + 1)
+        frames = np.take(self.frames, rows, axis=0)  # (S, B, M + 1, *frame)
+        labels = np.take(self.frame_labels, rows)
         m = self.frame_stack
         return Batch(
             states=frames[:, :, :m],
             labels=labels[:, :, :m],
-            actions=self.actions[rows, slots],
-            rewards=self.rewards[rows, slots],
+            actions=np.take(self.actions.reshape(-1), index),
+            rewards=np.take(self.rewards.reshape(-1), index),
             next_states=frames[:, :, 1:],
             next_labels=labels[:, :, 1:],
-            terminated=self.terminated[rows, slots],
+            terminated=np.take(self.terminated.reshape(-1), index),
             slots=slots,
         )
 

@@ -17,6 +17,7 @@ whole state is one counter per member, so a checkpoint stores it as a tensor.
 
 from __future__ import annotations
 
+import math
 import zlib
 from collections.abc import Sequence
 
@@ -61,7 +62,7 @@ class MemberStreams:
         Each member advances its own counter by ``prod(shape)``; with ``members``
         only those members draw (the others' streams are untouched).
         """
-        n = int(np.prod(shape, dtype=np.int64))
+        n = math.prod(shape)  # not np.prod: 16 us of overhead on a tuple
         keys = self.keys if members is None else self.keys[members]
         start = self.counter if members is None else self.counter[members]
         z = start[:, None] + self._steps(n)

@@ -1,0 +1,72 @@
+"""Run ``resilbench run ARGS`` in this process and write how long each phase took.
+
+    python -m benchmarks.phases --phases-out PHASES.json -- run --agent ciq --seeds 10 --quiet
+
+The command is the real CLI (:func:`resilbench.cli.cli`); timers wrap the
+harness's phases where ``resilbench.harness.run`` calls them: training
+(:func:`~resilbench.harness.train.train`, minus the periodic evaluations inside
+it), periodic evaluation (``evaluate`` on ``"train-eval"``), the test
+conditions (every other ``evaluate``) and CLEVER-Q. The parent process
+measures wall time and peak memory (:mod:`benchmarks.protocol_runs`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections import defaultdict
+from collections.abc import Callable
+from typing import Any
+
+
+def _timed(totals: dict[str, float], name: Callable[..., str], fn: Callable[..., Any]) -> Callable[..., Any]:
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        started = time.perf_counter()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            totals[name(*args, **kwargs)] += time.perf_counter() - started
+
+    return wrapper
+
+
+def install_phase_timers() -> dict[str, float]:
+    """Wrap the harness's phase functions; return the dict their seconds accumulate in."""
+    from resilbench.harness import run, scoring
+
+    totals: dict[str, float] = defaultdict(float)
+    run.train = _timed(totals, lambda *a, **k: "train_with_periodic_eval", run.train)
+    # evaluate(agent, env, seeds, condition, ...): the condition says which phase it is
+    run.evaluate = _timed(totals, lambda *a, **k: "periodic_eval" if a[3] == "train-eval" else "test_conditions", run.evaluate)
+    scoring.clever_q_per_member = _timed(totals, lambda *a, **k: "clever_q", scoring.clever_q_per_member)
+    return totals
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--phases-out", required=True, help="where to write the phase times (JSON)")
+    parser.add_argument("cli_args", nargs=argparse.REMAINDER, help="arguments of the resilbench CLI, after --")
+    args = parser.parse_args(argv)
+    cli_args = args.cli_args[1:] if args.cli_args[:1] == ["--"] else args.cli_args
+
+    from resilbench.cli import cli
+
+    totals = install_phase_timers()
+    started = time.perf_counter()
+    try:
+        cli.main(args=cli_args, prog_name="resilbench", standalone_mode=False)
+        status = 0
+    except SystemExit as exc:  # `resilbench run` exits 1 when a seed failed
+        status = int(exc.code or 0)
+    phases = dict(totals)
+    phases["train"] = phases.pop("train_with_periodic_eval", 0.0) - phases.get("periodic_eval", 0.0)
+    phases["total_in_process"] = time.perf_counter() - started
+    with open(args.phases_out, "w", encoding="utf-8") as f:
+        json.dump({"status": status, "phases_s": phases}, f, indent=2)
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())

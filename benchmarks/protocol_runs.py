@@ -1,0 +1,138 @@
+"""Whole protocol runs as child processes: the main job and the CartPole-v0 grid.
+
+Each run is ``resilbench run ...`` in a fresh process (:mod:`benchmarks.phases`
+adds phase timers), so its wall time includes imports and its peak memory is
+its own: the maximum resident set size that ``os.wait4`` reports for that
+child. Cells of the grid run one after another by default (``jobs=1``), each
+one ``resilbench run`` with all its seeds in one batched model.
+
+When the full grid would take too long, run a subset (``agents=...``) and
+:func:`extrapolate`: an agent that was not run is estimated, type by type, by
+the mean of the measured agents from the same module (same network family:
+``dqn``, ``classifier``, ``ciq``), else of all measured agents.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parent.parent
+
+#: the issue's grid: every Agents-I agent of the paper x the four interference types, 10 seeds
+GRID_AGENTS = ("dqn", "ddqn", "dueling", "per", "noisynet", "dqn-cf", "dqn-cf2h", "dqn-sa",
+               "ciq", "ciq-b1", "ciq-b2", "ciq-b3")
+GRID_TYPES = ("gaussian", "fgsm", "blackout", "frozen")
+GRID_SEEDS = 10
+#: one agent per network family: what the default subset measures
+REPRESENTATIVE_AGENTS = ("dqn", "dqn-cf", "ciq")
+
+
+def run_measured(cmd: Sequence[str], log_path: Path) -> dict[str, Any]:
+    """Run ``cmd`` (output to ``log_path``); return exit status, wall seconds and the child's peak RSS."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
+    with open(log_path, "wb") as log:
+        started = time.perf_counter()
+        child = subprocess.Popen(list(cmd), stdout=log, stderr=subprocess.STDOUT, cwd=REPO, env=env)
+        _, status, usage = os.wait4(child.pid, 0)
+        wall = time.perf_counter() - started
+    child.returncode = os.waitstatus_to_exitcode(status)  # so Popen does not wait for it again
+    return {"returncode": child.returncode, "wall_s": wall, "peak_rss_mb": usage.ru_maxrss / 1024}  # Linux: KiB
+
+
+def resilbench_run(args: Sequence[str], work_dir: Path, name: str) -> dict[str, Any]:
+    """``resilbench run ARGS --quiet`` in a child process, with phase times; results go under ``work_dir``."""
+    phases_path = work_dir / f"{name}.phases.json"
+    cmd = [sys.executable, "-m", "benchmarks.phases", "--phases-out", str(phases_path), "--",
+           "run", *args, "--out", str(work_dir / "runs"), "--quiet"]
+    measured = run_measured(cmd, work_dir / f"{name}.log")
+    measured["command"] = "resilbench run " + " ".join(args)
+    if phases_path.exists():
+        measured |= json.loads(phases_path.read_text(encoding="utf-8"))
+    measured["log"] = str(work_dir / f"{name}.log")
+    return measured
+
+
+def main_job(work_dir: Path, *, protocol: str = "ciq-aaai22-v1", seeds: int | None = None) -> dict[str, Any]:
+    """The README's main job: ``resilbench run`` with its defaults (dqn, cartpole-v0, blackout, 3 seeds)."""
+    args = [] if protocol == "ciq-aaai22-v1" and seeds is None else ["--protocol", protocol]
+    if seeds is not None:
+        args += ["--seeds", str(seeds)]
+    return resilbench_run(args, work_dir, "main-job")
+
+
+def grid(
+    work_dir: Path,
+    *,
+    agents: Sequence[str] = GRID_AGENTS,
+    types: Sequence[str] = GRID_TYPES,
+    seeds: int = GRID_SEEDS,
+    protocol: str = "ciq-aaai22-v1",
+    jobs: int = 1,
+    on_cell: Callable[[dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
+    """Every (agent, type) cell as one ``resilbench run --seeds N``; cells run ``jobs`` at a time."""
+    cells = [(a, t) for a in agents for t in types]
+
+    def one(cell: tuple[str, str]) -> dict[str, Any]:
+        agent, kind = cell
+        args = ["--agent", agent, "--interference", kind, "--seeds", str(seeds), "--protocol", protocol]
+        result = {"agent": agent, "interference": kind, **resilbench_run(args, work_dir, f"{agent}__{kind}")}
+        if on_cell is not None:
+            on_cell(result)
+        return result
+
+    started = time.perf_counter()
+    with ThreadPoolExecutor(max_workers=jobs) as pool:  # threads only wait on child processes
+        results = list(pool.map(one, cells))
+    return {
+        "agents": list(agents), "types": list(types), "seeds": seeds, "protocol": protocol, "jobs": jobs,
+        "wall_s": time.perf_counter() - started,
+        "peak_rss_mb": max(r["peak_rss_mb"] for r in results) * (jobs if jobs > 1 else 1),
+        "peak_rss_note": "largest cell" if jobs == 1 else f"largest cell x {jobs} concurrent cells (upper bound)",
+        "failed_cells": [f"{r['agent']}/{r['interference']}" for r in results if r["returncode"] != 0],
+        "cells": results,
+    }
+
+
+def agent_family(agent_id: str) -> str:
+    """The module an agent's code lives in (``dqn``, ``classifier``, ``ciq``): agents there share a network."""
+    from resilbench import plugins
+
+    return plugins.agents().get(agent_id).entry_point.split(":")[0].rsplit(".", 1)[-1]
+
+
+def extrapolate(cells: Sequence[dict[str, Any]], agents: Sequence[str] = GRID_AGENTS,
+                types: Sequence[str] = GRID_TYPES, jobs: int = 1) -> dict[str, Any]:
+    """Estimate the full grid's wall time from measured cells (see the module docstring)."""
+    measured = {(c["agent"], c["interference"]): c["wall_s"] for c in cells}
+    families = {a: agent_family(a) for a in {*agents, *(a for a, _ in measured)}}
+    estimate: dict[str, float] = {}
+    for agent in agents:
+        for kind in types:
+            if (agent, kind) in measured:
+                value = measured[agent, kind]
+            else:
+                same = [w for (a, t), w in measured.items() if t == kind and families[a] == families[agent]]
+                pool = same or [w for (_, t), w in measured.items() if t == kind]
+                if not pool:
+                    raise ValueError(f"no measured cell of type {kind!r} to extrapolate from")
+                value = sum(pool) / len(pool)
+            estimate[f"{agent}/{kind}"] = value
+    total = sum(estimate.values())
+    return {"estimated_wall_s": total / jobs, "measured_cells": len(measured), "cells": len(estimate),
+            "per_cell_s": estimate, "basis": "measured subset, same-family mean per type"}
+
+
+def new_work_dir(parent: Path | None = None) -> Path:
+    if parent is not None:
+        parent.mkdir(parents=True, exist_ok=True)
+    return Path(tempfile.mkdtemp(prefix="resilbench-bench-", dir=parent))

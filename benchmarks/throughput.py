@@ -1,0 +1,116 @@
+"""Training throughput of the real harness loop: aggregate env-steps/s, learning included.
+
+The workload is the paper's CartPole-v0 protocol (Env1) with its training
+interference, 20% i.i.d. black-out, cut to a fixed number of env steps:
+:func:`resilbench.harness.train.train` (Algorithm 1) runs ``S`` members (seeds)
+in one batched model over a ``SyncVectorEnv`` of ``S`` sub-envs, with
+``learning_starts`` small so that nearly every step includes one gradient step
+per member (``train_freq = 1``). Periodic evaluation and the early stop are off,
+so every configuration does the same work per member-step. Agent hyperparameters
+are the env's appendix-B defaults (MLP 2x32 on 4 stacked 4-d frames, batch 32,
+buffer 1e5).
+
+Only the training loop is timed: building the agent and the vector env is
+setup, as building the model is for stable-baselines3 (``sb3_baseline``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any
+
+import numpy as np
+
+#: the paper's Env1 and its training interference (protocol ciq-aaai22-v1)
+ENV_ID = "cartpole-v0"
+INTERFERENCE = "blackout"
+LEVEL = 0.2
+#: env steps per member before the first gradient step: small, so the timing is of learning
+LEARNING_STARTS = 100
+
+
+def fixed_steps_protocol(steps: int) -> Any:
+    """ciq-aaai22-v1 with training cut to exactly ``steps`` env steps per member and no evaluation."""
+    from resilbench.harness.protocol import get_protocol
+
+    return dataclasses.replace(
+        get_protocol("ciq-aaai22-v1"),
+        id="bench-fixed-steps",
+        max_train_episodes=10**9,
+        max_train_steps=steps,
+        eval_every_steps=10**9,
+    )
+
+
+@dataclasses.dataclass
+class Workload:
+    """A built agent, its training env and what ``train`` needs: everything but the timed loop."""
+
+    agent: Any
+    env: Any
+    seeds: list[int]
+    uses_labels: bool
+    frame_stack: int
+    protocol: Any
+
+    def train(self) -> list[Any]:
+        from resilbench.harness.train import train
+
+        n = len(self.seeds)
+        return train(self.agent, self.uses_labels, self.env, self.seeds, self.protocol, None, self.frame_stack,
+                     lambda: np.zeros(n))
+
+
+def build_workload(agent_id: str, n_seeds: int, steps: int, *, interference: str | None = INTERFERENCE,
+                   level: float = LEVEL, learning_starts: int = LEARNING_STARTS) -> Workload:
+    """Agent ``agent_id`` with ``n_seeds`` members on CartPole-v0, as ``resilbench run`` builds them."""
+    import gymnasium as gym
+    import torch
+
+    from resilbench import plugins
+    from resilbench.agents.factory import make_agent
+    from resilbench.make import make_vector_env
+
+    torch.set_num_threads(1)  # what the harness sets: one thread is fastest for these small models
+    spec = plugins.agents().get(agent_id)
+    env_spec = plugins.envs().get(ENV_ID)
+    seeds = list(range(n_seeds))
+    agent = make_agent(spec, env_spec, seeds, {"learning_starts": learning_starts})
+    env = make_vector_env(ENV_ID, n_seeds, interference=interference, level=level, seeds=seeds,
+                          autoreset=gym.vector.AutoresetMode.SAME_STEP)
+    return Workload(agent, env, seeds, spec.uses_labels, env_spec.frame_stack, fixed_steps_protocol(steps))
+
+
+def harness_throughput(agent_id: str, n_seeds: int, steps: int, *, learning_starts: int = LEARNING_STARTS) -> dict[str, Any]:
+    """Time ``steps`` lockstep env steps of training; return aggregate env-steps/s (all members)."""
+    work = build_workload(agent_id, n_seeds, steps, learning_starts=learning_starts)
+    started = time.perf_counter()
+    logs = work.train()
+    seconds = time.perf_counter() - started
+    work.env.close()
+    env_steps = sum(log.env_steps for log in logs)
+    assert env_steps == n_seeds * steps, (env_steps, n_seeds, steps)  # every member ran the whole budget
+    return {
+        "agent": agent_id,
+        "seeds": n_seeds,
+        "steps_per_seed": steps,
+        "gradient_steps_per_seed": int(work.agent.updates),
+        "seconds": seconds,
+        "env_steps_per_s": env_steps / seconds,
+        "network": network_description(work.agent),
+    }
+
+
+def network_description(agent: Any) -> dict[str, Any]:
+    """Trained parameters per member and the config fields that set the workload's size."""
+    cfg = agent.config
+    per_member = int(sum(p[0].numel() for p in agent.model.parameters() if p.requires_grad))
+    return {
+        "parameters_per_member": per_member,
+        "hidden": list(cfg.hidden),
+        "batch_size": cfg.batch_size,
+        "buffer_size": cfg.buffer_size,
+        "train_freq": cfg.train_freq,
+        "learning_starts": cfg.learning_starts,
+    }
