@@ -17,7 +17,8 @@ import json
 import sys
 import time
 from collections import defaultdict
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import Any
 
 
@@ -32,16 +33,44 @@ def _timed(totals: dict[str, float], name: Callable[..., str], fn: Callable[...,
     return wrapper
 
 
-def install_phase_timers() -> dict[str, float]:
-    """Wrap the harness's phase functions; return the dict their seconds accumulate in."""
+@contextmanager
+def phase_timers() -> Iterator[dict[str, float]]:
+    """Wrap the harness's phase functions while inside; yield the dict their seconds accumulate in."""
     from resilbench.harness import run, scoring
 
     totals: dict[str, float] = defaultdict(float)
+    originals = (run.train, run.evaluate, scoring.clever_q_per_member)
     run.train = _timed(totals, lambda *a, **k: "train_with_periodic_eval", run.train)
     # evaluate(agent, env, seeds, condition, ...): the condition says which phase it is
     run.evaluate = _timed(totals, lambda *a, **k: "periodic_eval" if a[3] == "train-eval" else "test_conditions", run.evaluate)
     scoring.clever_q_per_member = _timed(totals, lambda *a, **k: "clever_q", scoring.clever_q_per_member)
-    return totals
+    try:
+        yield totals
+    finally:
+        run.train, run.evaluate, scoring.clever_q_per_member = originals
+
+
+def run_cli(cli_args: list[str]) -> dict[str, Any]:
+    """Run the resilbench CLI with ``cli_args`` in this process; return its exit status and phase seconds."""
+    import click
+
+    from resilbench.cli import cli
+
+    started = time.perf_counter()
+    error = None
+    with phase_timers() as totals:
+        try:
+            cli.main(args=cli_args, prog_name="resilbench", standalone_mode=False)
+            status = 0
+        except SystemExit as exc:  # `resilbench run` exits 1 when a seed failed
+            status = int(exc.code or 0)
+        except click.ClickException as exc:  # a user error: one line, as the CLI would print it
+            exc.show()
+            status, error = exc.exit_code, exc.format_message()
+    phases = dict(totals)
+    phases["train"] = phases.pop("train_with_periodic_eval", 0.0) - phases.get("periodic_eval", 0.0)
+    phases["total_in_process"] = time.perf_counter() - started
+    return {"status": status, "error": error, "phases_s": phases}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -51,21 +80,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     cli_args = args.cli_args[1:] if args.cli_args[:1] == ["--"] else args.cli_args
 
-    from resilbench.cli import cli
-
-    totals = install_phase_timers()
-    started = time.perf_counter()
-    try:
-        cli.main(args=cli_args, prog_name="resilbench", standalone_mode=False)
-        status = 0
-    except SystemExit as exc:  # `resilbench run` exits 1 when a seed failed
-        status = int(exc.code or 0)
-    phases = dict(totals)
-    phases["train"] = phases.pop("train_with_periodic_eval", 0.0) - phases.get("periodic_eval", 0.0)
-    phases["total_in_process"] = time.perf_counter() - started
+    result = run_cli(cli_args)
     with open(args.phases_out, "w", encoding="utf-8") as f:
-        json.dump({"status": status, "phases_s": phases}, f, indent=2)
-    return status
+        json.dump(result, f, indent=2)
+    return result["status"]
 
 
 if __name__ == "__main__":

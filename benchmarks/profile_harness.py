@@ -32,7 +32,7 @@ from collections.abc import Callable
 from contextlib import contextmanager
 from typing import Any
 
-from benchmarks.throughput import build_workload
+from benchmarks.throughput import LEARNING_STARTS, build_workload
 
 #: category of each timed call, and the category its time is taken out of
 PARTS = {
@@ -90,9 +90,10 @@ def exclusive(timers: Timers) -> dict[str, float]:
     return own
 
 
-def profile_training(agent_id: str, n_seeds: int, steps: int, *, cprofile: str | None = None) -> dict[str, Any]:
+def profile_training(agent_id: str, n_seeds: int, steps: int, *, cprofile: str | None = None,
+                     learning_starts: int = LEARNING_STARTS) -> dict[str, Any]:
     """Classify the training loop's time; return seconds and shares per part."""
-    work = build_workload(agent_id, n_seeds, steps)
+    work = build_workload(agent_id, n_seeds, steps, learning_starts=learning_starts)
     timers = Timers()
     agent, env = work.agent, work.env
     inner = env.env  # the SyncVectorEnv under the interference wrapper

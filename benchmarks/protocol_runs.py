@@ -112,24 +112,29 @@ def agent_family(agent_id: str) -> str:
 
 def extrapolate(cells: Sequence[dict[str, Any]], agents: Sequence[str] = GRID_AGENTS,
                 types: Sequence[str] = GRID_TYPES, jobs: int = 1) -> dict[str, Any]:
-    """Estimate the full grid's wall time from measured cells (see the module docstring)."""
+    """Estimate the grid's wall time over ``agents`` x ``types`` from measured cells (see the module docstring).
+
+    A type with no measured cell cannot be estimated: it is listed in ``missing_types``
+    and left out of the total.
+    """
     measured = {(c["agent"], c["interference"]): c["wall_s"] for c in cells}
     families = {a: agent_family(a) for a in {*agents, *(a for a, _ in measured)}}
     estimate: dict[str, float] = {}
+    missing = [t for t in types if not any(kind == t for _, kind in measured)]
     for agent in agents:
         for kind in types:
+            if kind in missing:
+                continue
             if (agent, kind) in measured:
-                value = measured[agent, kind]
-            else:
-                same = [w for (a, t), w in measured.items() if t == kind and families[a] == families[agent]]
-                pool = same or [w for (_, t), w in measured.items() if t == kind]
-                if not pool:
-                    raise ValueError(f"no measured cell of type {kind!r} to extrapolate from")
-                value = sum(pool) / len(pool)
-            estimate[f"{agent}/{kind}"] = value
-    total = sum(estimate.values())
-    return {"estimated_wall_s": total / jobs, "measured_cells": len(measured), "cells": len(estimate),
-            "per_cell_s": estimate, "basis": "measured subset, same-family mean per type"}
+                estimate[f"{agent}/{kind}"] = measured[agent, kind]
+                continue
+            same = [w for (a, t), w in measured.items() if t == kind and families[a] == families[agent]]
+            pool = same or [w for (_, t), w in measured.items() if t == kind]
+            estimate[f"{agent}/{kind}"] = sum(pool) / len(pool)
+    basis = "measured subset, same-family mean per type" + ("" if jobs == 1 else f", divided by {jobs} jobs")
+    return {"estimated_wall_s": sum(estimate.values()) / jobs, "measured_cells": len(measured), "cells": len(estimate),
+            "types": [t for t in types if t not in missing], "missing_types": missing,
+            "per_cell_s": estimate, "basis": basis}
 
 
 def new_work_dir(parent: Path | None = None) -> Path:

@@ -55,11 +55,14 @@ class Workload:
     protocol: Any
 
     def train(self) -> list[Any]:
+        """``train`` as ``resilbench run --quiet`` calls it: no target, a progress callback that draws nothing."""
+        from resilbench.harness.progress import Progress
         from resilbench.harness.train import train
 
         n = len(self.seeds)
-        return train(self.agent, self.uses_labels, self.env, self.seeds, self.protocol, None, self.frame_stack,
-                     lambda: np.zeros(n))
+        with Progress(False, total_episodes=0, label="train") as bar:
+            return train(self.agent, self.uses_labels, self.env, self.seeds, self.protocol, None, self.frame_stack,
+                         lambda: np.zeros(n), on_step=bar.update)
 
 
 def build_workload(agent_id: str, n_seeds: int, steps: int, *, interference: str | None = INTERFERENCE,

@@ -129,12 +129,13 @@ def _parse_list(raw: str | None, kind: type, flag: str) -> tuple[Any, ...] | Non
 @click.option("--record-saliency", is_flag=True, help="Log a perturbation saliency map over pixel frames (slow).")
 @click.option("--record-jpeg", "record_jpeg", type=click.IntRange(1, 100), default=None, metavar="Q",
               help="JPEG-compress recorded pixel frames at quality Q.")
+@click.option("--shared-parameters", is_flag=True, help="Multi-agent envs: one learner per seed shared by all agents.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def run(env_id: str, agent_id: str, interference_id: str, level: float | None, test_interference: str | None,
         seed: int, n_seeds: int | None, protocol_id: str, out_dir: str, agent_options: tuple[str, ...],
         interference_options: tuple[str, ...], env_options: tuple[str, ...], record: str | None,
         record_episodes: int, record_seeds: str | None, record_conditions: str | None, record_saliency: bool,
-        record_jpeg: int | None, quiet: bool) -> None:
+        record_jpeg: int | None, shared_parameters: bool, quiet: bool) -> None:
     """Train an agent under interference and evaluate it with a benchmark protocol.
 
     Writes <out>/<run>/results.json (schema-validated) and prints a table of
@@ -163,6 +164,7 @@ def run(env_id: str, agent_id: str, interference_id: str, level: float | None, t
         record_conditions=_parse_list(record_conditions, str, "--record-conditions"),
         record_saliency=record_saliency,
         record_jpeg_quality=record_jpeg,
+        shared_parameters=shared_parameters,
     )
     result = run_benchmark(request, progress=not quiet)
     print_summary(result)

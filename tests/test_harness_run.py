@@ -108,3 +108,30 @@ def test_results_schema_rejects_tampering(tmp_path):
     document["status"] = "great"
     with pytest.raises(Exception, match="schema"):
         validate(document, "results")
+
+
+def test_gradient_attack_on_the_very_first_frame(tmp_path):
+    """At level 1.0 the first frame of every episode is attacked: the target must be attached before reset."""
+    outcome = run_benchmark(RunRequest(interference_id="fgsm", level=1.0, protocol_id="smoke-v1", n_seeds=1,
+                                       out_dir=str(tmp_path)), progress=False)
+    assert outcome.document["status"] == "ok"
+    assert outcome.document["runs"][0]["eval"]["p=0.20"]["interfered_fraction"] > 0
+
+
+def test_cli_runs_a_multi_agent_env(tmp_path):
+    result = CliRunner().invoke(cli, ["run", "--env", "pettingzoo/simple-spread", "--protocol", "smoke-v1",
+                                      "--seeds", "1", "--out", str(tmp_path), "--quiet", "--shared-parameters"],
+                                catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    (results,) = tmp_path.glob("*__shared__*/results.json")
+    document = json.loads(results.read_text())
+    assert document["config"]["agent"]["shared_parameters"] is True
+    row = document["runs"][0]["eval"]["p=0.00"]
+    assert row["team_return"] == pytest.approx(sum(r[0] for r in row["agent_returns"].values()))
+
+
+def test_shared_parameters_needs_a_multi_agent_env():
+    from resilbench.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="multi-agent"):
+        resolve(RunRequest(shared_parameters=True))

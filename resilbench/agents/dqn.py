@@ -310,7 +310,9 @@ class DQNAgent(Agent):
 
     def _label_tensor(self, labels: Any) -> Tensor:
         """Binary float labels: 1 where a frame is interfered (label > 0)."""
-        return (torch.as_tensor(labels, device=self.device) > 0).to(torch.float32)
+        if isinstance(labels, Tensor):
+            return (labels.to(self.device) > 0).to(torch.float32)
+        return self._tensor((np.asarray(labels) > 0).astype(np.float32))
 
     def _state_tensor(self, states: Any) -> Tensor:
         if isinstance(states, Tensor):

@@ -79,15 +79,16 @@ def evaluate(
     n = agent.n_members
     episode = np.zeros(n, dtype=np.int64)
     finished = np.zeros(n, dtype=bool)
+    space = env.single_observation_space
+    history = History(n, frame_stack, space.shape, space.dtype)
+    clean = History(n, frame_stack, space.shape, space.dtype)
+    if hasattr(env, "attach"):  # before the first reset: an attack may hit the very first frame
+        env.attach(AgentAttackTarget(agent, history))
     obs, info = env.reset(seed=[episode_seed(s, condition, 0, seed_base) for s in seeds])
-    history = History(n, frame_stack, obs.shape[1:], obs.dtype)
-    clean = History(n, frame_stack, obs.shape[1:], obs.dtype)
     everyone = np.arange(n)
     labels = np.asarray(info["interference_label"], dtype=np.int64)
     history.start(everyone, obs, labels)
     clean.start(everyone, np.asarray(info["clean_obs"], dtype=obs.dtype), np.zeros(n, dtype=np.int64))
-    if hasattr(env, "attach"):
-        env.attach(AgentAttackTarget(agent, history))
     agent.begin_episode(np.ones(n, dtype=bool))
     t = np.zeros(n, dtype=np.int64)
     rows: dict[str, list[np.ndarray]] = {name: [] for name in FIELDS + ("episode", "alive")}

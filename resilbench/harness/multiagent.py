@@ -77,7 +77,7 @@ from resilbench.harness import scoring
 from resilbench.harness.evaluate import FIELDS, EpisodeTrace, StepObserver, episode_seed
 from resilbench.harness.history import History
 from resilbench.harness.protocol import Protocol, TestCondition
-from resilbench.harness.train import MemberLog, MemberSnapshots, _divergence
+from resilbench.harness.train import MemberLog, MemberSnapshots, divergence
 from resilbench.metrics.intervals import finite_or_none
 
 if TYPE_CHECKING:
@@ -128,7 +128,9 @@ class Layout:
         """The agent seed of each member: the run seed (shared) or one drawn from ``(seed, agent index)``."""
         if self.shared:
             return list(self.seeds)
-        return [int(np.random.SeedSequence([s, i]).generate_state(1)[0]) for s in self.seeds for i in range(self.n_agents)]
+        return [
+            int(np.random.SeedSequence([s, i]).generate_state(1)[0]) for s in self.seeds for i in range(self.n_agents)
+        ]
 
     def members(self, seed_mask: np.ndarray) -> np.ndarray:
         """``(n_members,)`` bool: the members of the seeds in ``seed_mask`` ``(S,)``."""
@@ -155,9 +157,11 @@ def agent_spaces(env: Any, env_id: str) -> tuple[list[str], Any, Any]:
         if tuple(obs.shape) != tuple(first_obs.shape) or np.dtype(obs.dtype) != np.dtype(first_obs.dtype):
             raise ConfigError(
                 f"{env_id}: agent {name} observes {obs.shape} {np.dtype(obs.dtype)} but {names[0]} observes "
-                f"{first_obs.shape} {np.dtype(first_obs.dtype)}; the multi-agent harness needs every agent to observe one shape"
+                f"{first_obs.shape} {np.dtype(first_obs.dtype)}; the multi-agent harness needs every agent "
+                "to observe one shape"
             )
-        if type(act) is not type(first_act) or getattr(act, "n", None) != getattr(first_act, "n", None) or act.shape != first_act.shape:
+        same_actions = type(act) is type(first_act) and act.shape == first_act.shape
+        if not same_actions or getattr(act, "n", None) != getattr(first_act, "n", None):
             raise ConfigError(
                 f"{env_id}: agent {name} acts in {act} but {names[0]} in {first_act}; "
                 "the multi-agent harness needs every agent to have the same action space"
@@ -197,7 +201,8 @@ def act(agent: Agent, layout: Layout, states: np.ndarray, labels: np.ndarray | N
         return stacked.reshape(layout.n_slots, *stacked.shape[2:])
 
     probs = None if outs[0].label_prob is None else interleave([o.label_prob for o in outs])
-    return ActOutput(interleave([o.actions for o in outs]), interleave([o.q_values for o in outs]), probs, outs[0].epsilon)
+    actions, q_values = interleave([o.actions for o in outs]), interleave([o.q_values for o in outs])
+    return ActOutput(actions, q_values, probs, outs[0].epsilon)
 
 
 def observe(agent: Agent, layout: Layout, *transition: np.ndarray) -> dict[str, np.ndarray]:
@@ -262,7 +267,9 @@ def reset_env(env: Any, agents: Sequence[str], seed: int | None) -> EnvStep:
     observations, infos = env.reset(seed=seed)
     missing = [a for a in agents if a not in observations]
     if missing:
-        raise ResilbenchError(f"reset() observed no frame for agent(s) {', '.join(missing)}: agents must all start together")
+        raise ResilbenchError(
+            f"reset() observed no frame for agent(s) {', '.join(missing)}: agents must all start together"
+        )
     n = len(agents)
     return EnvStep(
         frames=np.stack([np.asarray(observations[a]) for a in agents]),
@@ -383,11 +390,11 @@ def train_multiagent(
         history.frames, history.labels = next_states, next_state_labels
         agent_return += rewards.reshape(s_count, n_agents)
         in_episode = np.stack([s.in_episode for s in steps])
-        done = ~in_episode.any(axis=1)
+        done = np.array([s.done for s in steps])
         last = steps
         step += 1
 
-        problems = _divergence(out.q_values, metrics, n_members)
+        problems = divergence(out.q_values, metrics, n_members)
         last_metrics = dict(metrics)
         if on_metrics is not None:
             on_metrics(step, {name: per_seed(v) for name, v in metrics.items()}, active.copy())
@@ -417,9 +424,10 @@ def train_multiagent(
         if step % protocol.eval_every_steps == 0 and active.any():
             scores = evaluate_fn()
             for k in np.flatnonzero(active):
-                logs[k].learning_curve.append(
-                    {"env_step": int(seed_steps[k]), "episode": len(logs[k].episode_returns), "eval_return": float(scores[k])}
-                )
+                logs[k].learning_curve.append({
+                    "env_step": int(seed_steps[k]), "episode": len(logs[k].episode_returns),
+                    "eval_return": float(scores[k]),
+                })
                 if target is not None and scores[k] >= target:
                     logs[k].episodes_to_target = len(logs[k].episode_returns)
                     stop(int(k))
@@ -495,10 +503,11 @@ def evaluate_multiagent(
         steps = [_idle(last[k]) if finished[k] else step_env(env, layout.agents, in_episode[k], actions[k], last[k])
                  for k, env in enumerate(envs)]
         rewards = _gather(steps, "rewards")
+        p_interfered = np.full(layout.n_slots, np.nan) if out.label_prob is None else out.label_prob
         step_row = {
             "actions": out.actions, "clean_actions": q_clean.argmax(axis=1), "labels": history.labels[:, -1].copy(),
-            "label_probs": np.full(layout.n_slots, np.nan) if out.label_prob is None else np.asarray(out.label_prob, dtype=np.float64),
-            "clean_label_probs": p_clean, "q_interfered": np.asarray(out.q_values, dtype=np.float64), "q_clean": q_clean,
+            "label_probs": np.asarray(p_interfered, dtype=np.float64), "clean_label_probs": p_clean,
+            "q_interfered": np.asarray(out.q_values, dtype=np.float64), "q_clean": q_clean,
             "rewards": rewards, "episode": np.repeat(episode, n_agents), "alive": alive,
         }
         for name, value in step_row.items():
@@ -509,7 +518,8 @@ def evaluate_multiagent(
                 slot = k * n_agents
                 if alive[slot] and observer.wants(int(k), int(episode[k])):
                     observer.step(int(k), int(episode[k]), int(t[k]), {
-                        "obs": history.frames[slot, -1], "clean_obs": clean.frames[slot, -1], "state": history.frames[slot],
+                        "obs": history.frames[slot, -1], "clean_obs": clean.frames[slot, -1],
+                        "state": history.frames[slot],
                         "label": int(history.labels[slot, -1]), "interference_type": last[k].types[0],
                         "label_prob": None if out.label_prob is None else float(out.label_prob[slot]),
                         "q_values": out.q_values[slot], "action": int(out.actions[slot]),
@@ -522,7 +532,7 @@ def evaluate_multiagent(
         last = steps
         in_episode = np.stack([s.in_episode for s in steps])
         t += 1
-        ended = ~in_episode.any(axis=1) & ~finished
+        ended = np.array([s.done for s in steps]) & ~finished
         for k in np.flatnonzero(ended):
             episode[k] += 1
             t[k] = 0
@@ -555,7 +565,9 @@ def team_returns(traces: Sequence[Sequence[EpisodeTrace]]) -> list[float]:
     return [float(sum(agent[e].total_return for agent in traces)) for e in range(len(traces[0]))]
 
 
-def seed_condition_result(traces: Sequence[Sequence[EpisodeTrace]], agents: Sequence[str], predicts_labels: bool) -> dict[str, Any]:
+def seed_condition_result(
+    traces: Sequence[Sequence[EpisodeTrace]], agents: Sequence[str], predicts_labels: bool
+) -> dict[str, Any]:
     """One seed's metrics under one condition (``traces`` ``[agent][episode]``; see the module docs).
 
     ``episode_returns``/``mean_return``/``team_return`` are team returns; the
@@ -566,9 +578,9 @@ def seed_condition_result(traces: Sequence[Sequence[EpisodeTrace]], agents: Sequ
     team = team_returns(traces)
 
     def over_agents(name: str) -> float | None:
-        return scoring._mean_or_none([r[name] for r in per_agent])
+        return scoring.mean_or_none([r[name] for r in per_agent])
 
-    per_episode = [scoring._mean_or_none([r["ac_rate_per_episode"][e] for r in per_agent]) for e in range(len(team))]
+    per_episode = [scoring.mean_or_none([r["ac_rate_per_episode"][e] for r in per_agent]) for e in range(len(team))]
     return {
         "episode_returns": team,
         "episode_lengths": [max(len(agent[e]) for agent in traces) for e in range(len(team))],
@@ -586,7 +598,9 @@ def seed_condition_result(traces: Sequence[Sequence[EpisodeTrace]], agents: Sequ
 # --------------------------------------------------------------------------- CLEVER-Q
 
 
-def recorded_agent_states(env_spec: EnvSpec, env_options: Mapping[str, Any], protocol: Protocol) -> dict[str, np.ndarray]:
+def recorded_agent_states(
+    env_spec: EnvSpec, env_options: Mapping[str, Any], protocol: Protocol
+) -> dict[str, np.ndarray]:
     """Each agent's clean states for CLEVER-Q, the same for every agent (Section 4.4), as ``{agent: (n, M, *frame)}``.
 
     As :func:`resilbench.harness.scoring.recorded_states`: every agent plays
@@ -627,7 +641,9 @@ def recorded_agent_states(env_spec: EnvSpec, env_options: Mapping[str, Any], pro
     return {a: np.stack(v).astype(np.float32) for a, v in states.items()}
 
 
-def clever_q_per_seed(agent: Agent, layout: Layout, states: Mapping[str, np.ndarray], protocol: Protocol) -> list[dict[str, Any]]:
+def clever_q_per_seed(
+    agent: Agent, layout: Layout, states: Mapping[str, np.ndarray], protocol: Protocol
+) -> list[dict[str, Any]]:
     """CLEVER-Q (Section 3.5, Eq. 4) of every seed, for each of the protocol's norms.
 
     Slot ``(k, i)``'s member is scored on agent ``i``'s recorded states; the
@@ -660,7 +676,7 @@ def clever_q_per_seed(agent: Agent, layout: Layout, states: Mapping[str, np.ndar
                     fit_status[status] = fit_status.get(status, 0) + int(count)
             params = results[0].to_dict()["params"] | {
                 "n_states": int(scores.size), "states_sha256": digest, "fit_status": fit_status,
-                "agents": list(layout.agents), "states_per_agent": int(len(states[layout.agents[0]])),
+                "agents": list(layout.agents), "states_per_agent": len(states[layout.agents[0]]),
             }
             per_norm[norm] = {
                 "mean": finite_or_none(mean.value),
@@ -700,7 +716,7 @@ def run_multiagent(resolved: Resolved, seeds: list[int], request: RunRequest, sh
 
     from resilbench.agents.factory import make_agent
     from resilbench.harness.progress import Progress
-    from resilbench.harness.run import _without_schedule, parse_value
+    from resilbench.harness.run import without_schedule, parse_value
     from resilbench.make import make_env
 
     torch.set_num_threads(1)  # small models: one thread is fastest, and results do not depend on thread count
@@ -713,7 +729,7 @@ def run_multiagent(resolved: Resolved, seeds: list[int], request: RunRequest, sh
     def make_envs(interference: str, condition: TestCondition, options: dict[str, Any]) -> list[Any]:
         return [
             make_env(env_spec.id, interference, condition.level, seed, env_options=env_options,
-                     schedule=condition.schedule, **condition.options, **_without_schedule(options))
+                     schedule=condition.schedule, **condition.options, **without_schedule(options))
             for seed in seeds
         ]
 
@@ -757,9 +773,8 @@ def run_multiagent(resolved: Resolved, seeds: list[int], request: RunRequest, sh
             traces = evaluate_multiagent(agent, envs, layout, condition.name, protocol.test_episodes,
                                          env_spec.frame_stack, protocol.eval_seed_base, observer=observer)
             close(envs)
-            evaluations[condition.name] = [
-                seed_condition_result(seed_traces, layout.agents, resolved.agent.predicts_labels) for seed_traces in traces
-            ]
+            predicts = resolved.agent.predicts_labels
+            evaluations[condition.name] = [seed_condition_result(t, layout.agents, predicts) for t in traces]
             bar.advance()
     clever = clever_q_per_seed(agent, layout, recorded_agent_states(env_spec, env_options, protocol), protocol)
     elapsed = time.perf_counter() - started

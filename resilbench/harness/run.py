@@ -57,6 +57,7 @@ class RunRequest:
     record_conditions: tuple[str, ...] | None = None  # None: every test condition
     record_saliency: bool = False
     record_jpeg_quality: int | None = None
+    shared_parameters: bool = False  # multi-agent envs: one learner per seed shared by all agents
 
 
 @dataclass
@@ -88,8 +89,8 @@ def resolve(request: RunRequest) -> Resolved:
     protocol = get_protocol(request.protocol_id)
     env = plugins.envs.get(request.env_id)
     env.check_available()
-    if env.observation == "multi-agent":
-        raise ConfigError(f"{env.id} is multi-agent; the single-agent harness cannot run it yet")
+    if request.shared_parameters and env.observation != "multi-agent":
+        raise ConfigError(f"--shared-parameters applies to multi-agent envs; {env.id} is single-agent")
     agent = plugins.agents.get(request.agent_id)
     agent.check_available()
     train_intf = plugins.interferences.get(request.interference_id)
@@ -111,7 +112,8 @@ def resolve(request: RunRequest) -> Resolved:
     config = {
         "protocol_id": protocol.id,
         "env": {"id": env.id, "options": dict(request.env_options), "spec": env.to_dict()},
-        "agent": {"id": agent.id, "config": agent_config, "spec": agent.to_dict()},
+        "agent": {"id": agent.id, "config": agent_config, "spec": agent.to_dict()}
+        | ({"shared_parameters": request.shared_parameters} if env.observation == "multi-agent" else {}),
         "interference": {
             "train": {"id": train_intf.id, "level": level, "schedule": protocol.train_schedule, "options": train_options},
             "test": {"id": test_intf.id, "level": None, "schedule": "protocol", "options": test_options},
@@ -121,6 +123,8 @@ def resolve(request: RunRequest) -> Resolved:
     name = "__".join([env.id, agent.id, f"{train_intf.id}-{level:g}"])
     if test_intf.id != train_intf.id:
         name += f"__test-{test_intf.id}"
+    if request.shared_parameters:
+        name += "__shared"
     run_dir = Path(request.out_dir) / f"{re.sub(r'[^A-Za-z0-9_.=-]+', '_', name)}__{chash[:8]}"
     return Resolved(protocol, env, agent, train_intf, test_intf, level, seeds, agent_config, config, chash, run_dir)
 
@@ -197,8 +201,12 @@ def run_benchmark(request: RunRequest, progress: bool = True) -> RunOutcome:
         recorder = open_recorder(_recording_path(resolved, request), resolved.env, resolved, request)
     try:
         groups = [todo] if resolved.agent.batched else [[s] for s in todo]
+        if resolved.env.observation == "multi-agent":
+            from resilbench.harness.multiagent import run_multiagent as train_and_score
+        else:
+            train_and_score = _train_and_score
         for group in groups if todo else []:
-            for seed_run in _train_and_score(resolved, group, request, progress, recorder):
+            for seed_run in train_and_score(resolved, group, request, progress, recorder):
                 write_json_atomic(
                     _seed_path(resolved.run_dir, seed_run["seed"]),
                     {"config_hash": resolved.config_hash, "run": seed_run},
@@ -240,7 +248,7 @@ def _train_and_score(resolved: Resolved, seeds: list[int], request: RunRequest, 
         return make_vector_env(
             env_spec.id, len(seeds), interference=interference, level=condition.level, seeds=seeds,
             autoreset=autoreset, env_options={k: parse_value(v) for k, v in request.env_options.items()},
-            schedule=condition.schedule, **condition.options, **_without_schedule(options),
+            schedule=condition.schedule, **condition.options, **without_schedule(options),
         )
 
     train_condition = TestCondition(name="train-eval", schedule=protocol.train_schedule, level=resolved.level)
@@ -292,7 +300,7 @@ def _train_and_score(resolved: Resolved, seeds: list[int], request: RunRequest, 
     return runs
 
 
-def _without_schedule(options: dict[str, Any]) -> dict[str, Any]:
+def without_schedule(options: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in options.items() if k != "schedule"}
 
 

@@ -15,7 +15,7 @@ from resilbench.metrics.intervals import finite_or_none, mean_interval
 from resilbench.registry import EnvSpec
 
 
-def _mean_or_none(values: list[float | None]) -> float | None:
+def mean_or_none(values: list[float | None]) -> float | None:
     kept = [v for v in values if v is not None and np.isfinite(v)]
     return float(np.mean(kept)) if kept else None
 
@@ -50,7 +50,7 @@ def condition_result(traces: list[EpisodeTrace], predicts_labels: bool) -> dict[
         "ac_rate_per_episode": [finite_or_none(v) for v in rate.per_episode],
         "label_accuracy": finite_or_none(accuracy) if accuracy is not None else None,
         "interfered_fraction": interfered / steps if steps else None,
-        "ate": _mean_or_none(ates),
+        "ate": mean_or_none(ates),
     }
 
 
@@ -134,9 +134,9 @@ def summarize(runs: list[dict[str, Any]], protocol: Protocol) -> dict[str, Any]:
         conditions[condition.name] = {
             "mean_return": mean,
             "ci": ci,
-            "ac_rate": _mean_or_none([row["ac_rate"] for row in rows]),
-            "label_accuracy": _mean_or_none([row["label_accuracy"] for row in rows]),
-            "ate": _mean_or_none([row.get("ate") for row in rows]),
+            "ac_rate": mean_or_none([row["ac_rate"] for row in rows]),
+            "label_accuracy": mean_or_none([row["label_accuracy"] for row in rows]),
+            "ate": mean_or_none([row.get("ate") for row in rows]),
         }
     clever = {}
     for norm in protocol.clever_q.norms:

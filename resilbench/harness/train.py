@@ -111,12 +111,13 @@ def train(
     """
     n = agent.n_members
     logs = [MemberLog() for _ in range(n)]
+    space = env.single_observation_space
+    history = History(n, frame_stack, space.shape, space.dtype)
+    if hasattr(env, "attach"):  # before the first reset: an attack may hit the very first frame
+        env.attach(AgentAttackTarget(agent, history))
     obs, info = env.reset(seed=seeds)
     labels = np.asarray(info["interference_label"], dtype=np.int64)
-    history = History(n, frame_stack, obs.shape[1:], obs.dtype)
     history.start(np.arange(n), obs, labels)
-    if hasattr(env, "attach"):
-        env.attach(AgentAttackTarget(agent, history))
     agent.begin_episode(np.ones(n, dtype=bool))
     snapshots = MemberSnapshots(agent)
     episode_return = np.zeros(n)
@@ -150,7 +151,7 @@ def train(
         step += 1
 
         # Bookkeeping is vectorised over members; Python loops run only over the few that change state.
-        problems = _divergence(out.q_values, metrics, n)
+        problems = divergence(out.q_values, metrics, n)
         last_metrics = {name: np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)) for name, v in metrics.items()}
         if on_metrics is not None:
             on_metrics(step, last_metrics, active.copy())
@@ -184,7 +185,7 @@ def train(
     return logs
 
 
-def _divergence(q_values: np.ndarray, metrics: dict[str, Any], n: int) -> np.ndarray:
+def divergence(q_values: np.ndarray, metrics: dict[str, Any], n: int) -> np.ndarray:
     """Per member, why its training diverged ("" where it did not)."""
     problems = np.full(n, "", dtype=object)
     q = np.asarray(q_values, dtype=np.float64).reshape(n, -1)

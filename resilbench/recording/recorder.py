@@ -593,8 +593,8 @@ def open_recorder(path: str, env_spec: Any, resolved: Any, request: Any) -> Reco
     for seed in options.seeds or ():
         if seed not in resolved.seeds:
             raise ConfigError(f"seed {seed} is not one of this run's seeds ({', '.join(map(str, resolved.seeds))})")
-    if env_spec.observation not in ("pixels", "vector"):
-        raise ConfigError(f"{env_spec.id} has {env_spec.observation} observations, which cannot be recorded yet")
+    # Multi-agent envs record agent 0 of each seed; their frames are vectors.
+    observation = "vector" if env_spec.observation == "multi-agent" else env_spec.observation
     test = resolved.config["interference"]["test"]
     properties = {
         "env": env_spec.id,
@@ -608,7 +608,7 @@ def open_recorder(path: str, env_spec: Any, resolved: Any, request: Any) -> Reco
     }
     return Recorder(
         path,
-        observation=env_spec.observation,
+        observation=observation,
         seeds=resolved.seeds,
         obs_names=env_spec.obs_names,
         options=options,

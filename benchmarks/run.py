@@ -1,0 +1,323 @@
+"""The resilbench speed suite (issue #8): one command, a table, a JSON file.
+
+    python -m benchmarks.run                      # throughput, profile, attacks, main job
+    python -m benchmarks.run --parts throughput   # just one part (comma-separated list)
+    python -m benchmarks.run --grid               # the full CartPole-v0 grid as well (over an hour)
+    python -m benchmarks.run --grid --grid-agents dqn,dqn-cf,ciq   # a subset, extrapolated to the grid
+    python -m benchmarks.run --quick              # tiny sizes: checks that everything runs
+
+Parts:
+
+- ``throughput``: env-steps/s of the real training loop for dqn and ciq with 1, 8,
+  32 and 64 seeds batched, stable-baselines3 DQN on the matched workload, and a
+  minimal batched loop (the machine's ceiling), measured in interleaved rounds;
+- ``profile``: where the training loop's time goes (env, interference, model, replay, harness);
+- ``attacks``: FGSM and PGD cost per step over 1 and 64 envs;
+- ``main-job``: wall time and peak memory of ``resilbench run`` with its defaults;
+- ``grid`` (``--grid``): every Agents-I agent x {gaussian, fgsm, blackout, frozen} x 10 seeds.
+
+Each target of the issue is checked and printed with its margin; see docs/performance.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from collections.abc import Callable, Sequence
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+from benchmarks import context
+
+RESULTS_DIR = Path(__file__).resolve().parent / "results"
+PARTS = ("throughput", "profile", "attacks", "main-job", "grid")
+DEFAULT_PARTS = ("throughput", "profile", "attacks", "main-job")
+
+#: the issue's targets
+ONE_SEED_VS_SB3 = 2.0
+SIXTY_FOUR_SEEDS_VS_SB3 = 30.0
+GRID_MAX_S = 45 * 60
+GRID_MAX_RSS_MB = 4 * 1024
+OUTSIDE_MAX_SHARE = 0.10
+
+
+def say(*parts: Any) -> None:
+    print(*parts, flush=True)
+
+
+# ----------------------------------------------------------------------------- parts
+
+
+def part_throughput(args: argparse.Namespace) -> dict[str, Any]:
+    """Interleaved rounds: every configuration once per round, so load changes hit all of them alike."""
+    from benchmarks import ceiling, sb3_baseline, throughput
+
+    runs: list[tuple[str, Callable[[], dict[str, Any]]]] = []
+    if sb3_baseline.available():
+        runs.append(("sb3-dqn/1", lambda: sb3_baseline.sb3_throughput(args.steps)))
+    else:
+        say("stable-baselines3 is not installed (pip install -e '.[bench]'): no baseline ratio")
+    for agent in args.agents:
+        for n in args.seeds:
+            runs.append((f"{agent}/{n}", lambda agent=agent, n=n: throughput.harness_throughput(agent, n, args.steps)))
+    for n in args.ceiling_seeds:
+        runs.append((f"minimal-dqn/{n}", lambda n=n: ceiling.minimal_throughput(n, args.steps)))
+    samples: dict[str, list[dict[str, Any]]] = {name: [] for name, _ in runs}
+    for r in range(args.repeats):
+        for name, fn in runs:
+            result = fn()
+            samples[name].append(result)
+            say(f"  round {r + 1}/{args.repeats} {name:>16}: {result['env_steps_per_s']:9.0f} env-steps/s")
+    rows = []
+    for name, results in samples.items():
+        rates = [x["env_steps_per_s"] for x in results]
+        rows.append({**{k: v for k, v in results[0].items() if k not in ("seconds", "env_steps_per_s")},
+                     "env_steps_per_s": statistics.median(rates), "min": min(rates), "max": max(rates),
+                     "samples": rates})
+    return {"steps_per_seed": args.steps, "repeats": args.repeats, "rows": rows}
+
+
+def part_profile(args: argparse.Namespace) -> dict[str, Any]:
+    from benchmarks.profile_harness import profile_training
+
+    out = []
+    for agent in args.agents:
+        for n in (args.seeds[0], args.seeds[-1]):
+            cprofile = str(args.work_dir / f"profile-{agent}-{n}.prof") if args.cprofile else None
+            out.append(profile_training(agent, n, args.steps, cprofile=cprofile))
+            say(f"  profiled {agent}/{n}: {100 * out[-1]['outside_share']:.1f}% outside env and model")
+    return {"runs": out}
+
+
+def part_attacks(args: argparse.Namespace) -> dict[str, Any]:
+    from benchmarks.attack_cost import attack_cost
+
+    out = []
+    for attack in ("fgsm", "pgd"):
+        for agent in args.agents:
+            for n in (1, args.seeds[-1]):
+                out.append(attack_cost(attack, agent, n, args.attack_steps))
+                say(f"  {attack} {agent}/{n}: {out[-1]['attack_us_per_step']:.0f} us per step")
+    return {"runs": out}
+
+
+def part_main_job(args: argparse.Namespace) -> dict[str, Any]:
+    from benchmarks.protocol_runs import main_job
+
+    result = main_job(args.work_dir, protocol=args.protocol, seeds=args.main_job_seeds)
+    say(f"  {result['command']}: {result['wall_s']:.1f} s, {result['peak_rss_mb']:.0f} MB (exit {result['returncode']})")
+    return result
+
+
+def part_grid(args: argparse.Namespace) -> dict[str, Any]:
+    from benchmarks import protocol_runs
+
+    progress = args.work_dir / "grid-progress.jsonl"
+
+    def on_cell(cell: dict[str, Any]) -> None:
+        say(f"  {cell['agent']:>9} x {cell['interference']:<9} {cell['wall_s']:7.1f} s {cell['peak_rss_mb']:6.0f} MB"
+            + ("" if cell["returncode"] == 0 else f"  FAILED (exit {cell['returncode']}, see {cell['log']})"))
+        with open(progress, "a", encoding="utf-8") as f:
+            f.write(json.dumps(cell) + "\n")
+
+    say(f"  grid progress: {progress}")
+    result = protocol_runs.grid(args.work_dir, agents=args.grid_agents, types=args.grid_types,
+                                seeds=args.grid_seeds, protocol=args.protocol, jobs=args.grid_jobs, on_cell=on_cell)
+    full = set(args.grid_agents) >= set(protocol_runs.GRID_AGENTS) and set(args.grid_types) >= set(protocol_runs.GRID_TYPES)
+    if not full:
+        # over all agents, for the types that were run
+        result["extrapolated"] = protocol_runs.extrapolate(
+            [c for c in result["cells"] if c["returncode"] == 0], types=args.grid_types, jobs=args.grid_jobs)
+    return result
+
+
+RUNNERS: dict[str, Callable[[argparse.Namespace], dict[str, Any]]] = {
+    "throughput": part_throughput, "profile": part_profile, "attacks": part_attacks,
+    "main-job": part_main_job, "grid": part_grid,
+}
+
+
+# ----------------------------------------------------------------------------- targets and tables
+
+
+def _rate(throughput: dict[str, Any], agent: str, seeds: int) -> float | None:
+    for row in throughput["rows"]:
+        if row["agent"] == agent and row["seeds"] == seeds:
+            return row["env_steps_per_s"]
+    return None
+
+
+def check_targets(results: dict[str, Any]) -> list[dict[str, Any]]:
+    """Each of the issue's targets that this run measured: value, threshold, met, and by how much."""
+    from benchmarks.protocol_runs import GRID_TYPES
+
+    checks = []
+
+    def check(name: str, value: float | None, threshold: float, higher_is_better: bool, unit: str) -> None:
+        if value is None:
+            return
+        met = value >= threshold if higher_is_better else value <= threshold
+        checks.append({"target": name, "value": value, "threshold": threshold, "unit": unit, "met": met,
+                       "ratio_to_threshold": value / threshold})
+
+    if "throughput" in results:
+        t = results["throughput"]
+        sb3 = _rate(t, "sb3-dqn", 1)
+        seeds = sorted({row["seeds"] for row in t["rows"] if row["agent"] == "dqn"})
+        if sb3 and seeds:
+            one, many = _rate(t, "dqn", 1), _rate(t, "dqn", seeds[-1])
+            check("dqn, 1 seed vs stable-baselines3 DQN", None if one is None else one / sb3, ONE_SEED_VS_SB3, True, "x")
+            if seeds[-1] == 64:
+                check("dqn, 64 seeds batched vs one stable-baselines3 DQN seed", many / sb3, SIXTY_FOUR_SEEDS_VS_SB3, True, "x")
+    if "profile" in results:
+        for run in results["profile"]["runs"]:
+            check(f"time outside env stepping and model passes, {run['agent']}/{run['seeds']}",
+                  run["outside_share"], OUTSIDE_MAX_SHARE, False, "share")
+            check(f"harness bookkeeping alone, {run['agent']}/{run['seeds']}",
+                  run["bookkeeping_share"], OUTSIDE_MAX_SHARE, False, "share")
+    if "grid" in results:
+        g = results["grid"]
+        e = g.get("extrapolated")
+        complete = e is None or not e["missing_types"] and set(e["types"]) >= set(GRID_TYPES)
+        wall = g["wall_s"] if e is None else e["estimated_wall_s"]
+        label = "full grid wall time" if complete else f"grid wall time over {', '.join(e['types'])} only"
+        check(label + ("" if e is None else " (extrapolated)"), wall, GRID_MAX_S, False, "s")
+        check("grid peak memory", g["peak_rss_mb"], GRID_MAX_RSS_MB, False, "MB")
+    return checks
+
+
+def table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    cells = [[str(h) for h in headers]] + [[str(c) for c in row] for row in rows]
+    widths = [max(len(row[i]) for row in cells) for i in range(len(headers))]
+    line = lambda row: "  ".join(c.rjust(w) for c, w in zip(row, widths))  # noqa: E731
+    return "\n".join([line(cells[0]), "  ".join("-" * w for w in widths), *map(line, cells[1:])])
+
+
+def report(results: dict[str, Any]) -> str:
+    out = []
+    ctx = results["context"]
+    out.append(f"{ctx['created']}  {ctx['cpu']} x {ctx['cpu_count']}  load before {ctx['load_before']} "
+               f"after {ctx.get('load_after')}  commit {ctx['git_commit']}")
+    if "throughput" in results:
+        t = results["throughput"]
+        sb3 = _rate(t, "sb3-dqn", 1)
+        rows = [[r["agent"], r["seeds"], f"{r['env_steps_per_s']:,.0f}", f"{r['min']:,.0f}-{r['max']:,.0f}",
+                 f"{r['env_steps_per_s'] / r['seeds']:,.0f}", "-" if not sb3 else f"{r['env_steps_per_s'] / sb3:.1f}x"]
+                for r in t["rows"]]
+        out += ["", f"Training throughput ({t['steps_per_seed']} env steps per seed, median of {t['repeats']})",
+                table(["agent", "seeds", "env-steps/s", "range", "per seed", "vs sb3"], rows)]
+    if "profile" in results:
+        runs = results["profile"]["runs"]
+        names = list(runs[0]["parts"])
+        rows = [[runs[0]["parts"][n]["label"], *(f"{100 * r['parts'][n]['share']:.1f}%" for r in runs)] for n in names]
+        rows.append(["outside env and model passes", *(f"{100 * r['outside_share']:.1f}%" for r in runs)])
+        rows.append(["us per lockstep step", *(f"{1e6 * r['seconds'] / r['steps_per_seed']:.0f}" for r in runs)])
+        out += ["", "Where training time goes", table(["part", *(f"{r['agent']}/{r['seeds']}" for r in runs)], rows)]
+    if "attacks" in results:
+        rows = [[r["attack"], r["agent"], r["envs"], f"{r['step_us_clean']:.0f}", f"{r['attack_us_per_step']:.0f}",
+                 f"{r['attack_us_per_frame']:.0f}"] for r in results["attacks"]["runs"]]
+        out += ["", "Attack cost (every frame attacked)",
+                table(["attack", "agent", "envs", "clean step us", "attack us/step", "attack us/frame"], rows)]
+    for key in ("main-job", "grid"):
+        if key not in results:
+            continue
+        r = results[key]
+        if key == "main-job":
+            phases = ", ".join(f"{k} {v:.1f} s" for k, v in r.get("phases_s", {}).items())
+            out += ["", f"Main job: {r['command']}: {r['wall_s']:.1f} s wall, peak RSS {r['peak_rss_mb']:.0f} MB "
+                    f"(exit {r['returncode']}); {phases}"]
+        else:
+            rows = [[c["agent"], c["interference"], f"{c['wall_s']:.0f}", f"{c['peak_rss_mb']:.0f}", c["returncode"],
+                     *(f"{c.get('phases_s', {}).get(p, float('nan')):.0f}" for p in ("train", "periodic_eval", "test_conditions", "clever_q"))]
+                    for c in r["cells"]]
+            out += ["", f"Grid ({r['seeds']} seeds per cell, {r['jobs']} at a time): {r['wall_s'] / 60:.1f} min wall, "
+                    f"peak RSS {r['peak_rss_mb']:.0f} MB ({r['peak_rss_note']})",
+                    table(["agent", "type", "wall s", "RSS MB", "exit", "train s", "periodic eval s", "test s", "clever-q s"], rows)]
+            if "extrapolated" in r:
+                e = r["extrapolated"]
+                out.append(f"Extrapolated to {e['cells']} cells ({', '.join(e['types'])}) from {e['measured_cells']} "
+                           f"measured: {e['estimated_wall_s'] / 60:.1f} min ({e['basis']})"
+                           + (f"; no successful cell of {', '.join(e['missing_types'])}" if e["missing_types"] else ""))
+    if results["targets"]:
+        rows = [[c["target"], f"{c['value']:.3g} {c['unit']}", f"{c['threshold']:g} {c['unit']}",
+                 "met" if c["met"] else "MISSED", f"{c['ratio_to_threshold']:.2f}"] for c in results["targets"]]
+        out += ["", "Targets", table(["target", "measured", "threshold", "", "measured/threshold"], rows)]
+    return "\n".join(out)
+
+
+# ----------------------------------------------------------------------------- command line
+
+
+def _list(kind: Callable[[str], Any]) -> Callable[[str], list[Any]]:
+    return lambda text: [kind(x.strip()) for x in text.split(",") if x.strip()]
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    from benchmarks.protocol_runs import GRID_AGENTS, GRID_SEEDS, GRID_TYPES
+
+    p = argparse.ArgumentParser(prog="python -m benchmarks.run", description=__doc__.splitlines()[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 2)[2])
+    p.add_argument("--parts", type=_list(str), default=None, help=f"comma-separated, from {', '.join(PARTS)}")
+    p.add_argument("--grid", action="store_true", help="add the CartPole-v0 grid (long)")
+    p.add_argument("--quick", action="store_true", help="tiny sizes, for a smoke test (numbers mean nothing)")
+    p.add_argument("--steps", type=int, default=2000, help="env steps per seed for throughput and profile")
+    p.add_argument("--repeats", type=int, default=3, help="interleaved rounds of the throughput part")
+    p.add_argument("--agents", type=_list(str), default=["dqn", "ciq"], help="agents of the throughput, profile and attack parts")
+    p.add_argument("--seeds", type=_list(int), default=[1, 8, 32, 64], help="batch sizes (seeds) of the throughput part")
+    p.add_argument("--ceiling-seeds", type=_list(int), default=[1, 8, 64], help="batch sizes of the minimal loop")
+    p.add_argument("--attack-steps", type=int, default=300, help="env steps per attack measurement")
+    p.add_argument("--protocol", default="ciq-aaai22-v1", help="protocol of the main job and the grid")
+    p.add_argument("--main-job-seeds", type=int, default=None, help="seeds of the main job (default: the protocol's)")
+    p.add_argument("--grid-agents", type=_list(str), default=list(GRID_AGENTS))
+    p.add_argument("--grid-types", type=_list(str), default=list(GRID_TYPES))
+    p.add_argument("--grid-seeds", type=int, default=GRID_SEEDS)
+    p.add_argument("--grid-jobs", type=int, default=1, help="grid cells run at the same time (default: one after another)")
+    p.add_argument("--cprofile", action="store_true", help="also write a cProfile of each profiled run")
+    p.add_argument("--work-dir", type=Path, default=None, help="where runs, logs and profiles go (default: a new temp dir)")
+    p.add_argument("--out", type=Path, default=None, help=f"JSON file to write (default: {RESULTS_DIR.name}/<date>.json)")
+    args = p.parse_args(argv)
+    if args.parts is None:
+        args.parts = list(DEFAULT_PARTS) + (["grid"] if args.grid else [])
+    elif args.grid and "grid" not in args.parts:
+        args.parts.append("grid")
+    unknown = sorted(set(args.parts) - set(PARTS))
+    if unknown:
+        p.error(f"unknown part(s) {', '.join(unknown)}; choose from {', '.join(PARTS)}")
+    if args.quick:
+        args.steps, args.repeats, args.attack_steps = 150, 1, 5
+        args.seeds, args.ceiling_seeds, args.agents = [1, 2], [2], args.agents[:1]
+        args.protocol, args.main_job_seeds, args.grid_seeds = "smoke-v1", 1, 2
+        if args.grid_agents == list(GRID_AGENTS):
+            args.grid_agents, args.grid_types = ["dqn"], ["blackout"]
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    from benchmarks.protocol_runs import new_work_dir
+
+    args = parse_args(argv)
+    args.work_dir = new_work_dir(args.work_dir)
+    results: dict[str, Any] = {"kind": "resilbench-benchmarks", "context": context.machine_context(),
+                               "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}}
+    say(f"work dir: {args.work_dir}")
+    for part in PARTS:
+        if part in args.parts:
+            say(f"[{part}]")
+            results[part] = RUNNERS[part](args)
+    results["context"]["load_after"] = context.load()
+    results["targets"] = check_targets(results)
+    out = args.out or RESULTS_DIR / f"{datetime.now():%Y-%m-%d_%H%M%S}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
+    say("")
+    say(report(results))
+    say(f"\nwrote {out}")
+    return results
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
+    sys.exit(0)
