@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.throughput import LEARNING_STARTS, WARMUP_STEPS, StepClock, rates
+
 # CartPole-v0 (gymnasium classic_control/cartpole.py, Euler integration, 200-step limit)
 GRAVITY, CART_MASS, POLE_MASS, HALF_LENGTH, FORCE, DT = 9.8, 1.0, 0.1, 0.5, 10.0, 0.02
 X_LIMIT, THETA_LIMIT, MAX_STEPS = 2.4, 12 * 2 * math.pi / 360, 200
@@ -53,8 +55,9 @@ class BatchedCartPole:
         return final, terminated, done, self.state
 
 
-def minimal_throughput(n_seeds: int, steps: int, *, learning_starts: int = 100, buffer_size: int = 100_000) -> dict[str, Any]:
-    """Time ``steps`` lockstep steps of the minimal loop; return aggregate env-steps/s."""
+def minimal_throughput(n_seeds: int, steps: int, *, learning_starts: int = LEARNING_STARTS, buffer_size: int = 100_000,
+                       warmup: int = WARMUP_STEPS) -> dict[str, Any]:
+    """Time ``steps`` lockstep steps of the minimal loop; return aggregate env-steps/s (steady state as ours)."""
     import torch
     from torch.nn import functional as F
 
@@ -89,6 +92,7 @@ def minimal_throughput(n_seeds: int, steps: int, *, learning_starts: int = 100, 
 
     env = BatchedCartPole(s, rng)
     stack = np.repeat(env.state[:, None].astype(np.float32), FRAMES, axis=1)  # (S, M, 4)
+    clock = StepClock(warmup)
     started = time.perf_counter()
     for t in range(steps):
         state = stack.reshape(s, -1)
@@ -119,6 +123,6 @@ def minimal_throughput(n_seeds: int, steps: int, *, learning_starts: int = 100, 
             with torch.no_grad():
                 for kept, trained in zip(target, params):
                     kept.lerp_(trained, TAU)
-    seconds = time.perf_counter() - started
-    return {"agent": "minimal-dqn", "seeds": s, "steps_per_seed": steps, "seconds": seconds,
-            "env_steps_per_s": s * steps / seconds}
+        clock(t + 1)
+    ended = time.perf_counter()
+    return {"agent": "minimal-dqn", "seeds": s, "steps_per_seed": steps, **rates(started, clock, ended, steps, s)}

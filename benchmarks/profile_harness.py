@@ -17,7 +17,8 @@ us per call, a dozen calls per step of ~1 ms):
   ``act`` and ``observe`` (frame histories, final frames, divergence checks,
   episode logs).
 
-With ``cprofile`` a cProfile of the same loop is written as well, for drilling
+The first ``warmup`` steps are left out, as in the throughput part. With
+``cprofile`` a cProfile of the same steps is written as well, for drilling
 down (``python -m pstats FILE``); cProfile's own cost makes its totals larger.
 """
 
@@ -32,7 +33,7 @@ from collections.abc import Callable
 from contextlib import contextmanager
 from typing import Any
 
-from benchmarks.throughput import LEARNING_STARTS, build_workload
+from benchmarks.throughput import LEARNING_STARTS, WARMUP_STEPS, build_workload
 
 #: category of each timed call, and the category its time is taken out of
 PARTS = {
@@ -91,8 +92,8 @@ def exclusive(timers: Timers) -> dict[str, float]:
 
 
 def profile_training(agent_id: str, n_seeds: int, steps: int, *, cprofile: str | None = None,
-                     learning_starts: int = LEARNING_STARTS) -> dict[str, Any]:
-    """Classify the training loop's time; return seconds and shares per part."""
+                     learning_starts: int = LEARNING_STARTS, warmup: int = WARMUP_STEPS) -> dict[str, Any]:
+    """Classify the training loop's time after ``warmup`` steps; return seconds and shares per part."""
     work = build_workload(agent_id, n_seeds, steps, learning_starts=learning_starts)
     timers = Timers()
     agent, env = work.agent, work.env
@@ -106,23 +107,36 @@ def profile_training(agent_id: str, n_seeds: int, steps: int, *, cprofile: str |
     agent.update = timers.wrap("update", agent.update)
     agent.optimizer.step = timers.wrap("optimizer", agent.optimizer.step)
     profiler = cProfile.Profile() if cprofile else None
+    measured = {"started": 0.0, "steps": steps}
+
+    def restart(step: int) -> None:
+        # steady state, as the throughput part: forget the warm-up steps (warm == 0: keep them)
+        if step == warm:
+            timers.total.clear()
+            timers.calls.clear()
+            measured["started"], measured["steps"] = time.perf_counter(), steps - warm
+            if profiler is not None:
+                profiler.enable()
+
+    warm = warmup if warmup < steps else 0
     with _patched_backward(timers):
-        started = time.perf_counter()
-        if profiler is not None:
+        measured["started"] = time.perf_counter()
+        if profiler is not None and not warm:
             profiler.enable()
-        work.train()
+        work.train(on_step=restart)
         if profiler is not None:
             profiler.disable()
-        timers.total["train"] = time.perf_counter() - started
+        timers.total["train"] = time.perf_counter() - measured["started"]
     env.close()
     own = exclusive(timers)
     total = timers.total["train"]
     result: dict[str, Any] = {
         "agent": agent_id,
         "seeds": n_seeds,
-        "steps_per_seed": steps,
+        "steps_per_seed": measured["steps"],
+        "warmup_steps": warm,
         "seconds": total,
-        "env_steps_per_s": n_seeds * steps / total,
+        "env_steps_per_s": n_seeds * measured["steps"] / total,
         "parts": {name: {"label": PARTS[name][0], "seconds": own[name], "share": own[name] / total} for name in PARTS},
         "outside_share": sum(own[name] for name in OUTSIDE) / total,
         "bookkeeping_share": own["train"] / total,

@@ -17,7 +17,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from benchmarks.throughput import ENV_ID, INTERFERENCE, LEARNING_STARTS, LEVEL
+from benchmarks.throughput import ENV_ID, INTERFERENCE, LEARNING_STARTS, LEVEL, WARMUP_STEPS, StepClock, rates
 
 SB3_VERSION = "2.9.2"
 
@@ -39,8 +39,20 @@ def make_env(seed: int = 0) -> Any:
     return FlattenObservation(FrameStackObservation(env, 4, padding_type="reset"))
 
 
-def sb3_throughput(steps: int, *, learning_starts: int = LEARNING_STARTS, seed: int = 0) -> dict[str, Any]:
-    """Time ``model.learn(steps)`` of stable-baselines3 DQN on the matched workload."""
+def _clock_callback(clock: StepClock) -> Any:
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Clock(BaseCallback):
+        def _on_step(self) -> bool:
+            clock(self.num_timesteps)
+            return True
+
+    return Clock()
+
+
+def sb3_throughput(steps: int, *, learning_starts: int = LEARNING_STARTS, seed: int = 0,
+                   warmup: int = WARMUP_STEPS) -> dict[str, Any]:
+    """Time ``model.learn(steps)`` of stable-baselines3 DQN on the matched workload (steady state as ours)."""
     import torch
     from stable_baselines3 import DQN
 
@@ -66,16 +78,16 @@ def sb3_throughput(steps: int, *, learning_starts: int = LEARNING_STARTS, seed: 
         verbose=0,
     )
     parameters = sum(p.numel() for p in model.q_net.parameters())
+    clock = StepClock(warmup)
     started = time.perf_counter()
-    model.learn(total_timesteps=steps)
-    seconds = time.perf_counter() - started
+    model.learn(total_timesteps=steps, callback=_clock_callback(clock))
+    ended = time.perf_counter()
     return {
         "agent": "sb3-dqn",
         "seeds": 1,
         "steps_per_seed": steps,
         "gradient_steps_per_seed": int(model._n_updates),
-        "seconds": seconds,
-        "env_steps_per_s": steps / seconds,
+        **rates(started, clock, ended, steps, 1),
         "network": {"parameters_per_member": parameters, "hidden": [32, 32], "batch_size": 32,
                     "buffer_size": 100_000, "train_freq": 1, "learning_starts": learning_starts},
     }

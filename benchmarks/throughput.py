@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -28,6 +29,8 @@ INTERFERENCE = "blackout"
 LEVEL = 0.2
 #: env steps per member before the first gradient step: small, so the timing is of learning
 LEARNING_STARTS = 100
+#: steps left out of the steady-state rate (see :func:`harness_throughput`)
+WARMUP_STEPS = 300
 
 
 def fixed_steps_protocol(steps: int) -> Any:
@@ -54,15 +57,21 @@ class Workload:
     frame_stack: int
     protocol: Any
 
-    def train(self) -> list[Any]:
+    def train(self, on_step: Callable[[int], None] | None = None) -> list[Any]:
         """``train`` as ``resilbench run --quiet`` calls it: no target, a progress callback that draws nothing."""
         from resilbench.harness.progress import Progress
         from resilbench.harness.train import train
 
         n = len(self.seeds)
         with Progress(False, total_episodes=0, label="train") as bar:
+
+            def progress(step: int, stats: dict[str, Any]) -> None:
+                bar.update(step, stats)
+                if on_step is not None:
+                    on_step(step)
+
             return train(self.agent, self.uses_labels, self.env, self.seeds, self.protocol, None, self.frame_stack,
-                         lambda: np.zeros(n), on_step=bar.update)
+                         lambda: np.zeros(n), on_step=progress)
 
 
 def build_workload(agent_id: str, n_seeds: int, steps: int, *, interference: str | None = INTERFERENCE,
@@ -85,12 +94,39 @@ def build_workload(agent_id: str, n_seeds: int, steps: int, *, interference: str
     return Workload(agent, env, seeds, spec.uses_labels, env_spec.frame_stack, fixed_steps_protocol(steps))
 
 
-def harness_throughput(agent_id: str, n_seeds: int, steps: int, *, learning_starts: int = LEARNING_STARTS) -> dict[str, Any]:
-    """Time ``steps`` lockstep env steps of training; return aggregate env-steps/s (all members)."""
+class StepClock:
+    """The time at which env step ``warmup`` ended, read from a per-step callback."""
+
+    def __init__(self, warmup: int) -> None:
+        self.warmup, self.at = warmup, None
+
+    def __call__(self, step: int) -> None:
+        if step == self.warmup:
+            self.at = time.perf_counter()
+
+
+def rates(started: float, clock: StepClock, ended: float, steps: int, n_seeds: int) -> dict[str, float]:
+    """Whole-run and steady-state (after ``clock.warmup`` steps) aggregate env-steps/s."""
+    out = {"seconds": ended - started, "env_steps_per_s_whole_run": n_seeds * steps / (ended - started)}
+    steady = steps - clock.warmup
+    out["env_steps_per_s"] = n_seeds * steady / (ended - clock.at) if clock.at is not None and steady > 0 else out["env_steps_per_s_whole_run"]
+    out["warmup_steps"] = clock.warmup if clock.at is not None else 0
+    return out
+
+
+def harness_throughput(agent_id: str, n_seeds: int, steps: int, *, learning_starts: int = LEARNING_STARTS,
+                       warmup: int = WARMUP_STEPS) -> dict[str, Any]:
+    """Time ``steps`` lockstep env steps of training; return aggregate env-steps/s (all members).
+
+    ``env_steps_per_s`` leaves out the first ``warmup`` steps: they pay one-time costs
+    (the first touch of the replay's memory, torch's first calls) that a real run of
+    tens of thousands of steps amortises; the whole-run rate is reported beside it.
+    """
     work = build_workload(agent_id, n_seeds, steps, learning_starts=learning_starts)
+    clock = StepClock(warmup)
     started = time.perf_counter()
-    logs = work.train()
-    seconds = time.perf_counter() - started
+    logs = work.train(on_step=clock)
+    ended = time.perf_counter()
     work.env.close()
     env_steps = sum(log.env_steps for log in logs)
     assert env_steps == n_seeds * steps, (env_steps, n_seeds, steps)  # every member ran the whole budget
@@ -99,8 +135,7 @@ def harness_throughput(agent_id: str, n_seeds: int, steps: int, *, learning_star
         "seeds": n_seeds,
         "steps_per_seed": steps,
         "gradient_steps_per_seed": int(work.agent.updates),
-        "seconds": seconds,
-        "env_steps_per_s": env_steps / seconds,
+        **rates(started, clock, ended, steps, n_seeds),
         "network": network_description(work.agent),
     }
 

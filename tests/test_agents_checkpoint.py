@@ -14,7 +14,7 @@ from resilbench.errors import ResilbenchError
 
 OBS = spaces.Box(-np.inf, np.inf, (3,), np.float32)
 M = 2
-OPTIONS = {"learning_starts": 10, "buffer_size": 50, "threads": 0, "hidden": (8, 8)}
+OPTIONS = {"learning_starts": 10, "buffer_size": 50, "hidden": (8, 8)}
 
 
 def make(cls, seeds=(0, 1), **options):

@@ -111,7 +111,7 @@ def test_listing_agents_imports_no_torch():
 
 
 def test_make_agent_merges_env_defaults_and_user_options():
-    agent = make_agent("ciq-v0", "cartpole-v0", [1, 2], {"lr": "1e-3", "threads": 0})
+    agent = make_agent("ciq-v0", "cartpole-v0", [1, 2], {"lr": "1e-3"})
     env = plugins.envs().get("cartpole-v0")
     assert agent.n_members == 2 and agent.num_actions == 2 and agent.frame_stack == env.frame_stack
     assert agent.config.hidden == tuple(env.agent_defaults["hidden"]) and agent.config.lr == 1e-3

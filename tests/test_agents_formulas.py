@@ -25,7 +25,7 @@ M = 3
 
 
 def make(cls, seeds=(0,), **options):
-    return cls(OBS, ACTIONS, seeds=list(seeds), frame_stack=M, config={"threads": 0, **options})
+    return cls(OBS, ACTIONS, seeds=list(seeds), frame_stack=M, config=options)
 
 
 def set_constant(layers, bias):
@@ -323,3 +323,17 @@ def test_ciq_b2_has_one_head_and_b3_never_sees_true_labels():
     metrics = b3.update(batch(b=1, labels=[[[1, 1, 1]]], terminated=[[1]]))
     assert "losses/label" not in metrics
     assert b3.model.f_i.layers[-1].bias.grad is None or b3.model.f_i.layers[-1].bias.grad.abs().max() == 0
+
+
+def test_dqn_sa_episode_memory_survives_a_periodic_evaluation():
+    """The harness saves and restores the held action around evaluations that play their own episodes."""
+    from resilbench.agents.factory import make_agent
+
+    agent = make_agent("dqn-sa", "cartpole-v0", seeds=[0, 1], options={"learning_starts": 0})
+    agent.safe_action[:] = [1, 0]
+    agent.has_safe_action[:] = [True, False]
+    memory = agent.episode_memory()
+    agent.begin_episode(np.ones(2, dtype=bool))
+    assert not agent.has_safe_action.any()
+    agent.restore_episode_memory(memory)
+    assert agent.safe_action.tolist() == [1, 0] and agent.has_safe_action.tolist() == [True, False]

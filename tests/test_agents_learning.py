@@ -72,7 +72,7 @@ class CartPoleLoop:
 
 
 def cartpole_agent(agent_id, seeds, **options):
-    return make_agent(agent_id, "cartpole-v0", seeds, {"threads": 1, **options})
+    return make_agent(agent_id, "cartpole-v0", seeds, options)
 
 
 def member_weights(agent, k):

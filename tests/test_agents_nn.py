@@ -67,7 +67,7 @@ def test_pixel_agents_store_uint8_frames_and_learn():
             spaces.Discrete(2),
             seeds=[0, 1],
             frame_stack=2,
-            config={"encoder": "conv", "hidden": (16,), "learning_starts": 3, "batch_size": 4, "threads": 0},
+            config={"encoder": "conv", "hidden": (16,), "learning_starts": 3, "batch_size": 4},
         )
         assert agent.replay.frames.dtype == np.uint8
         states = rng.integers(0, 256, (2, 2, 36, 40), dtype=np.uint8)

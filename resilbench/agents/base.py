@@ -82,6 +82,18 @@ class Agent(abc.ABC):
         the default does nothing.
         """
 
+    def episode_memory(self) -> Any:
+        """A copy of the per-episode memory :meth:`begin_episode` clears (``None``: the agent has none).
+
+        The harness saves it before a periodic evaluation, which plays its own
+        episodes with the same agent, and restores it afterwards, so the
+        training episodes in flight keep their memory.
+        """
+        return None
+
+    def restore_episode_memory(self, memory: Any) -> None:
+        """Put back what :meth:`episode_memory` returned."""
+
     @abc.abstractmethod
     def observe(
         self,

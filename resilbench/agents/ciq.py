@@ -113,11 +113,18 @@ class CIQModel(nn.Module):
         return interference_logit(self.f_i.forward(self._latents(states, idx), idx)).view(s, b, m)
 
     def forward(
-        self, states: Tensor, labels: Tensor | None, idx: Tensor | None = None, pick: LabelPick | None = None
+        self,
+        states: Tensor,
+        labels: Tensor | None,
+        idx: Tensor | None = None,
+        pick: LabelPick | None = None,
+        want_logits: bool = True,
     ) -> QOutput:
         s, b, m = states.shape[:3]
         z = self._latents(states, idx)
-        logits = interference_logit(self.f_i.forward(z, idx)).view(s, b, m)
+        logits = None
+        if want_logits or labels is None:
+            logits = interference_logit(self.f_i.forward(z, idx)).view(s, b, m)
         used = labels if labels is not None else pick(torch.sigmoid(logits))  # (S, B, M)
         parts = [z.view(s, b, m, -1), used[..., None]] if self.concat_labels else [z.view(s, b, m, -1)]
         s_ci = torch.cat(parts, dim=-1).reshape(s, b, -1)

@@ -70,9 +70,14 @@ class ClassifierQModel(nn.Module):
         return self.classifier(states, idx)
 
     def forward(
-        self, states: Tensor, labels: Tensor | None, idx: Tensor | None = None, pick: LabelPick | None = None
+        self,
+        states: Tensor,
+        labels: Tensor | None,
+        idx: Tensor | None = None,
+        pick: LabelPick | None = None,
+        want_logits: bool = True,
     ) -> QOutput:
-        logits = self.classifier(states, idx)
+        logits = self.classifier(states, idx) if want_logits or labels is None else None
         label = labels[..., -1] if labels is not None else pick(torch.sigmoid(logits))[..., 0]
         return QOutput(self.q_net.q(states, idx, label), logits, label)
 
@@ -118,6 +123,12 @@ class DQNSAAgent(DQNCFAgent):
 
     def begin_episode(self, mask: np.ndarray) -> None:
         self.has_safe_action[np.asarray(mask, dtype=bool)] = False
+
+    def episode_memory(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.safe_action.copy(), self.has_safe_action.copy()
+
+    def restore_episode_memory(self, memory: tuple[np.ndarray, np.ndarray]) -> None:
+        self.safe_action[:], self.has_safe_action[:] = memory
 
     def adjust_actions(self, actions: np.ndarray, out: QOutput) -> np.ndarray:
         interfered = out.label[:, 0].cpu().numpy() > 0.5

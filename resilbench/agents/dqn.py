@@ -172,7 +172,12 @@ class QNetwork(nn.Module):
         return out
 
     def forward(
-        self, states: Tensor, labels: Tensor | None = None, idx: Tensor | None = None, pick: LabelPick | None = None
+        self,
+        states: Tensor,
+        labels: Tensor | None = None,
+        idx: Tensor | None = None,
+        pick: LabelPick | None = None,
+        want_logits: bool = True,
     ) -> QOutput:
         return QOutput(self.q(states, idx))
 
@@ -281,8 +286,13 @@ class DQNAgent(Agent):
         index: np.ndarray | None = None,
         *,
         soft: bool = False,
+        want_logits: bool = True,
     ) -> QOutput:
-        """Run ``model``; with ``labels=None`` a label-predicting model picks its own labels."""
+        """Run ``model``; with ``labels=None`` a label-predicting model picks its own labels.
+
+        ``want_logits=False`` lets a model given the labels skip its label predictor
+        (the target network's pass: its predictions would not be used).
+        """
         pick = None
         k = model.label_frames
         if labels is None and k:
@@ -291,7 +301,7 @@ class DQNAgent(Agent):
             if mode == "sample":
                 u = self.streams["labels"].uniform((states.shape[1], k), members=index)
                 pick.uniforms = torch.as_tensor(u, dtype=torch.float32, device=self.device)
-        return model(states, labels, idx, pick)
+        return model(states, labels, idx, pick, want_logits)
 
     def _set_noise(self, which: int, normals: np.ndarray | None) -> None:
         """Noise for the online (0) or target (1) model: fresh draws ``(S, n)`` or ``None`` (mean weights)."""
@@ -382,8 +392,10 @@ class DQNAgent(Agent):
         out = self._forward(self.model, states, given)
         q_taken = out.q.gather(-1, actions[..., None]).squeeze(-1)
         with torch.no_grad():
-            q_next_target = self._forward(self.target_model, next_states, given_next).q
-            q_next_online = self._forward(self.model, next_states, given_next).q if cfg.double else None
+            q_next_target = self._forward(self.target_model, next_states, given_next, want_logits=False).q
+            q_next_online = (
+                self._forward(self.model, next_states, given_next, want_logits=False).q if cfg.double else None
+            )
             target = bootstrap_target(rewards, terminated, q_next_target, cfg.gamma, q_next_online)
         per_sample = td_loss(q_taken, target, cfg.loss)
         if batch.weights is not None:

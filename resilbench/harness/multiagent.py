@@ -747,8 +747,10 @@ def run_multiagent(resolved: Resolved, seeds: list[int], request: RunRequest, sh
                        observation_space=obs_space, action_space=act_space)
 
     def periodic_evaluation() -> np.ndarray:
+        memory = agent.episode_memory()  # evaluation plays its own episodes; training's resume afterwards
         traces = evaluate_multiagent(agent, eval_envs, layout, "train-eval", protocol.eval_episodes_during_training,
                                      env_spec.frame_stack, protocol.eval_seed_base)
+        agent.restore_episode_memory(memory)
         return np.array([np.mean(team_returns(seed_traces)) for seed_traces in traces])
 
     on_metrics = None

@@ -256,8 +256,10 @@ def _train_and_score(resolved: Resolved, seeds: list[int], request: RunRequest, 
     eval_env = vector_env(resolved.train_interference.id, train_condition, train_options, gym.vector.AutoresetMode.DISABLED)
 
     def periodic_evaluation() -> np.ndarray:
+        memory = agent.episode_memory()  # evaluation plays its own episodes; training's resume afterwards
         traces = evaluate(agent, eval_env, seeds, "train-eval", protocol.eval_episodes_during_training,
                           env_spec.frame_stack, protocol.eval_seed_base)
+        agent.restore_episode_memory(memory)
         return np.array([np.mean([t.total_return for t in member]) for member in traces])
 
     on_metrics = None
