@@ -3,7 +3,7 @@
 Each run is ``resilbench run ...`` in a fresh process (:mod:`benchmarks.phases`
 adds phase timers), so its wall time includes imports and its peak memory is
 its own: the maximum resident set size that ``os.wait4`` reports for that
-child. Cells of the grid run one after another by default (``jobs=1``), each
+child, started from a small launcher process (see :data:`_LAUNCHER`). Cells of the grid run one after another by default (``jobs=1``), each
 one ``resilbench run`` with all its seeds in one batched model.
 
 When the full grid would take too long, run a subset (``agents=...``) and
@@ -36,16 +36,33 @@ GRID_SEEDS = 10
 REPRESENTATIVE_AGENTS = ("dqn", "dqn-cf", "ciq")
 
 
+#: Runs argv[2:] and writes its exit status and peak RSS to argv[1]. A child's peak RSS
+#: (ru_maxrss) starts from its parent's RSS at fork time, even across exec, so the measured
+#: command is started from this small process rather than from the benchmark (which may hold
+#: a gigabyte of replay buffers by then).
+_LAUNCHER = """
+import json, os, subprocess, sys
+child = subprocess.Popen(sys.argv[2:])
+_, status, usage = os.wait4(child.pid, 0)
+child.returncode = os.waitstatus_to_exitcode(status)
+with open(sys.argv[1], "w") as f:
+    json.dump({"returncode": child.returncode, "maxrss_kib": usage.ru_maxrss}, f)
+"""
+
+
 def run_measured(cmd: Sequence[str], log_path: Path) -> dict[str, Any]:
-    """Run ``cmd`` (output to ``log_path``); return exit status, wall seconds and the child's peak RSS."""
+    """Run ``cmd`` (output to ``log_path``); return exit status, wall seconds and the command's peak RSS."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
+    usage_path = log_path.with_suffix(".usage.json")
     with open(log_path, "wb") as log:
         started = time.perf_counter()
-        child = subprocess.Popen(list(cmd), stdout=log, stderr=subprocess.STDOUT, cwd=REPO, env=env)
-        _, status, usage = os.wait4(child.pid, 0)
+        launcher = subprocess.run([sys.executable, "-c", _LAUNCHER, str(usage_path), *cmd],
+                                  stdout=log, stderr=subprocess.STDOUT, cwd=REPO, env=env, check=False)
         wall = time.perf_counter() - started
-    child.returncode = os.waitstatus_to_exitcode(status)  # so Popen does not wait for it again
-    return {"returncode": child.returncode, "wall_s": wall, "peak_rss_mb": usage.ru_maxrss / 1024}  # Linux: KiB
+    if not usage_path.exists():
+        return {"returncode": launcher.returncode, "wall_s": wall, "peak_rss_mb": float("nan")}
+    usage = json.loads(usage_path.read_text(encoding="utf-8"))
+    return {"returncode": usage["returncode"], "wall_s": wall, "peak_rss_mb": usage["maxrss_kib"] / 1024}  # Linux: KiB
 
 
 def resilbench_run(args: Sequence[str], work_dir: Path, name: str) -> dict[str, Any]:

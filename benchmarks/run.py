@@ -143,11 +143,19 @@ RUNNERS: dict[str, Callable[[argparse.Namespace], dict[str, Any]]] = {
 # ----------------------------------------------------------------------------- targets and tables
 
 
-def _rate(throughput: dict[str, Any], agent: str, seeds: int) -> float | None:
-    for row in throughput["rows"]:
-        if row["agent"] == agent and row["seeds"] == seeds:
-            return row["env_steps_per_s"]
-    return None
+def _row(throughput: dict[str, Any], agent: str, seeds: int) -> dict[str, Any] | None:
+    return next((r for r in throughput["rows"] if r["agent"] == agent and r["seeds"] == seeds), None)
+
+
+def vs_sb3(throughput: dict[str, Any], row: dict[str, Any]) -> float | None:
+    """``row``'s rate over stable-baselines3's: the median of the ratios within each round, where both
+    ran minutes apart under about the same load (the ratio of medians without per-round samples)."""
+    base = _row(throughput, "sb3-dqn", 1)
+    if base is None:
+        return None
+    if "samples" in row and "samples" in base and len(row["samples"]) == len(base["samples"]):
+        return statistics.median(a / b for a, b in zip(row["samples"], base["samples"]))
+    return row["env_steps_per_s"] / base["env_steps_per_s"]
 
 
 def check_targets(results: dict[str, Any]) -> list[dict[str, Any]]:
@@ -165,13 +173,11 @@ def check_targets(results: dict[str, Any]) -> list[dict[str, Any]]:
 
     if "throughput" in results:
         t = results["throughput"]
-        sb3 = _rate(t, "sb3-dqn", 1)
-        seeds = sorted({row["seeds"] for row in t["rows"] if row["agent"] == "dqn"})
-        if sb3 and seeds:
-            one, many = _rate(t, "dqn", 1), _rate(t, "dqn", seeds[-1])
-            check("dqn, 1 seed vs stable-baselines3 DQN", None if one is None else one / sb3, ONE_SEED_VS_SB3, True, "x")
-            if seeds[-1] == 64:
-                check("dqn, 64 seeds batched vs one stable-baselines3 DQN seed", many / sb3, SIXTY_FOUR_SEEDS_VS_SB3, True, "x")
+        one, many = _row(t, "dqn", 1), _row(t, "dqn", 64)
+        if one is not None:
+            check("dqn, 1 seed vs stable-baselines3 DQN", vs_sb3(t, one), ONE_SEED_VS_SB3, True, "x")
+        if many is not None:
+            check("dqn, 64 seeds batched vs one stable-baselines3 DQN seed", vs_sb3(t, many), SIXTY_FOUR_SEEDS_VS_SB3, True, "x")
     if "profile" in results:
         for run in results["profile"]["runs"]:
             check(f"time outside env stepping and model passes, {run['agent']}/{run['seeds']}",
@@ -206,12 +212,11 @@ def report(results: dict[str, Any]) -> str:
                f"after {ctx.get('load_after')}  commit {ctx['git_commit']}")
     if "throughput" in results:
         t = results["throughput"]
-        sb3 = _rate(t, "sb3-dqn", 1)
         rows = [[r["agent"], r["seeds"], f"{r['env_steps_per_s']:,.0f}", f"{r['min']:,.0f}-{r['max']:,.0f}",
-                 f"{r['env_steps_per_s'] / r['seeds']:,.0f}", "-" if not sb3 else f"{r['env_steps_per_s'] / sb3:.1f}x"]
+                 f"{r['env_steps_per_s'] / r['seeds']:,.0f}", "-" if (x := vs_sb3(t, r)) is None else f"{x:.1f}x"]
                 for r in t["rows"]]
         out += ["", f"Training throughput ({t['steps_per_seed']} env steps per seed, median of {t['repeats']})",
-                table(["agent", "seeds", "env-steps/s", "range", "per seed", "vs sb3"], rows)]
+                table(["agent", "seeds", "env-steps/s", "range", "per seed", "vs sb3 (per round)"], rows)]
     if "profile" in results:
         runs = results["profile"]["runs"]
         names = list(runs[0]["parts"])

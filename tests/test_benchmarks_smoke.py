@@ -74,6 +74,9 @@ def test_run_measured_reports_child_peak_memory(tmp_path):
     result = protocol_runs.run_measured([sys.executable, "-c", code], tmp_path / "child.log")
     assert result["returncode"] == 0
     assert result["peak_rss_mb"] > 200
+    held = np.ones(300 * 2**20 // 8)  # the measuring process's own memory must not count as the child's
+    small = protocol_runs.run_measured([sys.executable, "-c", "pass"], tmp_path / "small.log")
+    assert held.sum() > 0 and small["peak_rss_mb"] < 100
     failed = protocol_runs.run_measured([sys.executable, "-c", "raise SystemExit(3)"], tmp_path / "fail.log")
     assert failed["returncode"] == 3
 
@@ -113,6 +116,9 @@ def test_targets_are_checked_with_margins():
     one = checks["dqn, 1 seed vs stable-baselines3 DQN"]
     assert one["value"] == pytest.approx(1.5) and not one["met"] and one["ratio_to_threshold"] == pytest.approx(0.75)
     assert checks["dqn, 64 seeds batched vs one stable-baselines3 DQN seed"]["met"]  # 40x >= 30x
+    # with per-round samples the ratio is the median of the rounds' ratios, not the ratio of medians
+    rows[0]["samples"], rows[1]["samples"] = [700.0, 350.0, 700.0], [1400.0, 1050.0, 700.0]
+    assert run.vs_sb3({"rows": rows}, rows[1]) == pytest.approx(2.0)  # rounds: 2.0, 3.0, 1.0
 
 
 def test_suite_writes_json_and_table(tmp_path, capsys):
