@@ -3,8 +3,9 @@
 Each run is ``resilbench run ...`` in a fresh process (:mod:`benchmarks.phases`
 adds phase timers), so its wall time includes imports and its peak memory is
 its own: the maximum resident set size that ``os.wait4`` reports for that
-child, started from a small launcher process (see :data:`_LAUNCHER`). Cells of the grid run one after another by default (``jobs=1``), each
-one ``resilbench run`` with all its seeds in one batched model.
+child, started from a small launcher process (see :data:`_LAUNCHER`). Cells
+of the grid run one after another by default (``jobs=1``), each one
+``resilbench run`` with all its seeds in one batched model.
 
 When the full grid would take too long, run a subset (``agents=...``) and
 :func:`extrapolate`: an agent that was not run is estimated, type by type, by
@@ -32,8 +33,6 @@ GRID_AGENTS = ("dqn", "ddqn", "dueling", "per", "noisynet", "dqn-cf", "dqn-cf2h"
                "ciq", "ciq-b1", "ciq-b2", "ciq-b3")
 GRID_TYPES = ("gaussian", "fgsm", "blackout", "frozen")
 GRID_SEEDS = 10
-#: one agent per network family: what the default subset measures
-REPRESENTATIVE_AGENTS = ("dqn", "dqn-cf", "ciq")
 
 
 #: Runs argv[2:] and writes its exit status and peak RSS to argv[1]. A child's peak RSS
@@ -74,7 +73,7 @@ def resilbench_run(args: Sequence[str], work_dir: Path, name: str) -> dict[str, 
     measured["command"] = "resilbench run " + " ".join(args)
     if phases_path.exists():
         measured |= json.loads(phases_path.read_text(encoding="utf-8"))
-    measured["log"] = str(work_dir / f"{name}.log")
+    measured["log"] = f"{name}.log"  # in the work dir (printed by the suite; local paths stay out of results)
     return measured
 
 

@@ -2,7 +2,7 @@
 
     python -m benchmarks.run                      # throughput, profile, attacks, main job
     python -m benchmarks.run --parts throughput   # just one part (comma-separated list)
-    python -m benchmarks.run --grid               # the full CartPole-v0 grid as well (over an hour)
+    python -m benchmarks.run --grid               # the full CartPole-v0 grid as well (over 2 hours on 2 cores)
     python -m benchmarks.run --grid --grid-agents dqn,dqn-cf,ciq   # a subset, extrapolated to the grid
     python -m benchmarks.run --quick              # tiny sizes: checks that everything runs
 
@@ -74,9 +74,11 @@ def part_throughput(args: argparse.Namespace) -> dict[str, Any]:
     rows = []
     for name, results in samples.items():
         rates = [x["env_steps_per_s"] for x in results]
-        rows.append({**{k: v for k, v in results[0].items() if k not in ("seconds", "env_steps_per_s")},
+        per_round = ("seconds", "env_steps_per_s", "env_steps_per_s_whole_run")
+        rows.append({**{k: v for k, v in results[0].items() if k not in per_round},
                      "env_steps_per_s": statistics.median(rates), "min": min(rates), "max": max(rates),
-                     "samples": rates})
+                     "samples": rates,
+                     "env_steps_per_s_whole_run": statistics.median(x["env_steps_per_s_whole_run"] for x in results)})
     return {"steps_per_seed": args.steps, "repeats": args.repeats, "rows": rows}
 
 
@@ -119,7 +121,7 @@ def part_grid(args: argparse.Namespace) -> dict[str, Any]:
 
     def on_cell(cell: dict[str, Any]) -> None:
         say(f"  {cell['agent']:>9} x {cell['interference']:<9} {cell['wall_s']:7.1f} s {cell['peak_rss_mb']:6.0f} MB"
-            + ("" if cell["returncode"] == 0 else f"  FAILED (exit {cell['returncode']}, see {cell['log']})"))
+            + ("" if cell["returncode"] == 0 else f"  FAILED (exit {cell['returncode']}, see {args.work_dir / cell['log']})"))
         with open(progress, "a", encoding="utf-8") as f:
             f.write(json.dumps(cell) + "\n")
 
@@ -250,6 +252,8 @@ def report(results: dict[str, Any]) -> str:
                            f"measured: {e['estimated_wall_s'] / 60:.1f} min ({e['basis']})"
                            + (f"; no successful cell of {', '.join(e['missing_types'])}" if e["missing_types"] else ""))
     if results["targets"]:
+        if results["settings"]["quick"]:
+            out += ["", "(--quick: tiny sizes, so these checks mean nothing)"]
         rows = [[c["target"], f"{c['value']:.3g} {c['unit']}", f"{c['threshold']:g} {c['unit']}",
                  "met" if c["met"] else "MISSED", f"{c['ratio_to_threshold']:.2f}"] for c in results["targets"]]
         out += ["", "Targets", table(["target", "measured", "threshold", "", "measured/threshold"], rows)]
@@ -308,8 +312,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
     args = parse_args(argv)
     args.work_dir = new_work_dir(args.work_dir)
-    results: dict[str, Any] = {"kind": "resilbench-benchmarks", "context": context.machine_context(),
-                               "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}}
+    settings = {k: v for k, v in vars(args).items() if k not in ("work_dir", "out")}  # local paths: not results
+    results: dict[str, Any] = {"kind": "resilbench-benchmarks", "context": context.machine_context(), "settings": settings}
     say(f"work dir: {args.work_dir}")
     for part in PARTS:
         if part in args.parts:

@@ -130,7 +130,7 @@ def train(
         active[k] = False
         logs[k].stopped = True
         logs[k].failure = failure
-        logs[k].final_metrics = {name: float(v[k]) for name, v in last_metrics.items()}
+        logs[k].final_metrics = {name: float(v[k]) for name, v in per_member(last_metrics, n).items()}
         snapshots.freeze(k)
 
     while active.any():
@@ -139,33 +139,36 @@ def train(
         obs, reward, terminated, truncated, info = env.step(out.actions)
         labels = np.asarray(info["interference_label"], dtype=np.int64)
         done = np.logical_or(terminated, truncated)
-        next_frames, next_labels = _final_frames(obs, labels, info, done)
+        any_done = bool(done.any())
+        next_frames, next_labels = _final_frames(obs, labels, info, done) if any_done else (obs, labels)
         next_states, next_state_labels = history.successors(next_frames, next_labels)
         metrics = agent.observe(states, state_labels, out.actions, reward, next_states, next_state_labels, terminated)
 
         history.frames, history.labels = next_states, next_state_labels
-        if done.any():
+        if any_done:
             history.start(np.flatnonzero(done), obs[done], labels[done])
             agent.begin_episode(done)
         episode_return += reward
         step += 1
 
         # Bookkeeping is vectorised over members; Python loops run only over the few that change state.
-        problems = divergence(out.q_values, metrics, n)
-        last_metrics = {name: np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)) for name, v in metrics.items()}
+        last_metrics = metrics
         if on_metrics is not None:
-            on_metrics(step, last_metrics, active.copy())
-        for k in np.flatnonzero(active & (problems != "")):
-            stop(int(k), str(problems[k]))
+            on_metrics(step, per_member(metrics, n), active.copy())
+        if any_diverged(out.q_values, metrics):
+            problems = divergence(out.q_values, metrics, n)
+            for k in np.flatnonzero(active & (problems != "")):
+                stop(int(k), str(problems[k]))
         member_steps += active
-        for k in np.flatnonzero(done & active):
-            logs[k].episode_returns.append(float(episode_return[k]))
-            if len(logs[k].episode_returns) >= protocol.max_train_episodes:
-                stop(int(k))
+        if any_done:
+            for k in np.flatnonzero(done & active):
+                logs[k].episode_returns.append(float(episode_return[k]))
+                if len(logs[k].episode_returns) >= protocol.max_train_episodes:
+                    stop(int(k))
+            episode_return[done] = 0.0
         if protocol.max_train_steps is not None and step >= protocol.max_train_steps:
             for k in np.flatnonzero(active):
                 stop(int(k))
-        episode_return[done] = 0.0
 
         if step % protocol.eval_every_steps == 0 and active.any():
             scores = evaluate_fn()
@@ -183,6 +186,17 @@ def train(
     for k, log in enumerate(logs):
         log.env_steps = int(member_steps[k])
     return logs
+
+
+def per_member(metrics: dict[str, Any], n: int) -> dict[str, np.ndarray]:
+    """Training scalars as ``(n,)`` float arrays (agents may return shared scalars)."""
+    return {name: np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)) for name, v in metrics.items()}
+
+
+def any_diverged(q_values: np.ndarray, metrics: dict[str, Any]) -> bool:
+    """Whether any member diverged: one reduction per array (NaN fails the comparison, so it counts)."""
+    q_ok = np.abs(np.asarray(q_values, dtype=np.float64)).max() <= DIVERGENCE_LIMIT
+    return not (q_ok and all(np.isfinite(v).all() for v in metrics.values()))
 
 
 def divergence(q_values: np.ndarray, metrics: dict[str, Any], n: int) -> np.ndarray:
