@@ -81,7 +81,25 @@ def _recorded(interference: Interference | None, schedule: Schedule | None) -> d
     return {"interference": interference.type_id, **interference.params, **(schedule.to_dict() if schedule else {})}
 
 
-class InterferenceWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
+class EngineView:
+    """What a wrapper's interference engine (``self.process``) is configured with."""
+
+    process: InterferenceProcess
+
+    @property
+    def interference(self) -> Interference | None:
+        return self.process.interference
+
+    @property
+    def schedule(self) -> Schedule | None:
+        return self.process.schedule
+
+    @property
+    def calibration(self) -> Calibration | None:
+        return self.process.calibration
+
+
+class InterferenceWrapper(EngineView, gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Corrupt one Gymnasium env's observations by Eq. 1 (see the module docs for ``info``).
 
     ``interference`` is a registered type id (``"gaussian-v0"``, ...), an
@@ -122,18 +140,6 @@ class InterferenceWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.process = InterferenceProcess(obj, sched, space, 1, seeds=[seed], calibration=cal, record=record)
         self._first_seed = None if seed is None else check_seed(seed)
         self._reset_once = False
-
-    @property
-    def interference(self) -> Interference | None:
-        return self.process.interference
-
-    @property
-    def schedule(self) -> Schedule | None:
-        return self.process.schedule
-
-    @property
-    def calibration(self) -> Calibration | None:
-        return self.process.calibration
 
     @property
     def interference_seed(self) -> int | tuple[int, ...]:
@@ -181,7 +187,7 @@ def seed_list(seeds: SeedLike | Sequence[SeedLike | None] | None, n: int) -> lis
     return [None if s is None else check_seed(s) for s in seeds]
 
 
-class VectorInterferenceWrapper(VectorWrapper):
+class VectorInterferenceWrapper(EngineView, VectorWrapper):
     """Corrupt every sub-env of a Gymnasium vector env with one batched engine call per step.
 
     Takes the same arguments as :class:`InterferenceWrapper`, with per-env
@@ -220,18 +226,6 @@ class VectorInterferenceWrapper(VectorWrapper):
         self._pending_reset = np.zeros(n, dtype=bool)  # NEXT_STEP: sub-envs whose next step is a reset
         self._last_obs: np.ndarray | None = None
         self._reset_once = False
-
-    @property
-    def interference(self) -> Interference | None:
-        return self.process.interference
-
-    @property
-    def schedule(self) -> Schedule | None:
-        return self.process.schedule
-
-    @property
-    def calibration(self) -> Calibration | None:
-        return self.process.calibration
 
     @property
     def interference_seeds(self) -> list[int | tuple[int, ...]]:
