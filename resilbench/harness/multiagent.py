@@ -77,7 +77,7 @@ from resilbench.harness import scoring
 from resilbench.harness.evaluate import FIELDS, EpisodeTrace, StepObserver, episode_seed
 from resilbench.harness.history import History
 from resilbench.harness.protocol import Protocol, TestCondition
-from resilbench.harness.train import MemberLog, MemberSnapshots, divergence
+from resilbench.harness.train import MemberLog, MemberSnapshots, divergence, record_evaluation
 from resilbench.metrics.intervals import finite_or_none
 
 if TYPE_CHECKING:
@@ -422,15 +422,7 @@ def train_multiagent(
             agent.begin_episode(layout.members(done))
 
         if step % protocol.eval_every_steps == 0 and active.any():
-            scores = evaluate_fn()
-            for k in np.flatnonzero(active):
-                logs[k].learning_curve.append({
-                    "env_step": int(seed_steps[k]), "episode": len(logs[k].episode_returns),
-                    "eval_return": float(scores[k]),
-                })
-                if target is not None and scores[k] >= target:
-                    logs[k].episodes_to_target = len(logs[k].episode_returns)
-                    stop(int(k))
+            record_evaluation(logs, active, seed_steps, evaluate_fn(), target, stop)
         if on_step is not None:
             on_step(step, {"episodes": [len(log.episode_returns) for log in logs], "active": int(active.sum())})
 

@@ -171,14 +171,7 @@ def train(
                 stop(int(k))
 
         if step % protocol.eval_every_steps == 0 and active.any():
-            scores = evaluate_fn()
-            for k in np.flatnonzero(active):
-                logs[k].learning_curve.append(
-                    {"env_step": int(member_steps[k]), "episode": len(logs[k].episode_returns), "eval_return": float(scores[k])}
-                )
-                if target is not None and scores[k] >= target:
-                    logs[k].episodes_to_target = len(logs[k].episode_returns)
-                    stop(int(k))
+            record_evaluation(logs, active, member_steps, evaluate_fn(), target, stop)
         if on_step is not None:
             on_step(step, {"episodes": [len(log.episode_returns) for log in logs], "active": int(active.sum())})
 
@@ -186,6 +179,18 @@ def train(
     for k, log in enumerate(logs):
         log.env_steps = int(member_steps[k])
     return logs
+
+
+def record_evaluation(logs: list[MemberLog], active: np.ndarray, env_steps: np.ndarray, scores: np.ndarray,
+                      target: float | None, stop: Callable[[int], None]) -> None:
+    """Append a periodic evaluation to each active learner's curve; stop those that reached the target."""
+    for k in np.flatnonzero(active):
+        logs[k].learning_curve.append(
+            {"env_step": int(env_steps[k]), "episode": len(logs[k].episode_returns), "eval_return": float(scores[k])}
+        )
+        if target is not None and scores[k] >= target:
+            logs[k].episodes_to_target = len(logs[k].episode_returns)
+            stop(int(k))
 
 
 def per_member(metrics: dict[str, Any], n: int) -> dict[str, np.ndarray]:
