@@ -135,3 +135,15 @@ def test_shared_parameters_needs_a_multi_agent_env():
 
     with pytest.raises(ConfigError, match="multi-agent"):
         resolve(RunRequest(shared_parameters=True))
+
+
+@pytest.mark.parametrize("agent", ["dqn", "ciq", "ciq-b3"])
+def test_a_seed_in_a_batch_scores_exactly_as_alone(agent, tmp_path):
+    """Seeds stay independent through training, evaluation and CLEVER-Q, even for agents that sample when greedy."""
+    batch = run_benchmark(RunRequest(agent_id=agent, protocol_id="smoke-v1", out_dir=str(tmp_path / "batch"),
+                                     n_seeds=3), progress=False)
+    alone = run_benchmark(RunRequest(agent_id=agent, protocol_id="smoke-v1", out_dir=str(tmp_path / "alone"),
+                                     first_seed=1, n_seeds=1), progress=False)
+    runs = batch.document["runs"]
+    assert len({r["train"]["env_steps"] for r in runs}) > 1  # the seeds trained for different lengths
+    assert numbers(runs[1:2]) == numbers(alone.document["runs"])

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import abc
 from collections.abc import Mapping, Sequence
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -93,6 +94,33 @@ class Agent(abc.ABC):
 
     def restore_episode_memory(self, memory: Any) -> None:
         """Put back what :meth:`episode_memory` returned."""
+
+    def evaluation_streams(self, key: int) -> AbstractContextManager[None]:
+        """A context in which every random draw of greedy acting depends on ``key`` and the member alone.
+
+        The harness evaluates inside it (one ``key`` per test condition). Agents
+        that draw random numbers when acting greedily (CIQ's sampled labels) put
+        each member's streams at a position derived from ``key`` on entry and
+        back on exit. Otherwise a member's evaluation would depend on how many
+        draws came before it, which in a batch depends on how long the *other*
+        members' episodes and training lasted: seed ``k`` in a batch would no
+        longer give exactly what seed ``k`` gives alone. The default (an agent
+        that draws nothing when greedy) does nothing.
+        """
+        return nullcontext()
+
+    def counterfactual_streams(self) -> AbstractContextManager[None]:
+        """A context in which the agent's random draws repeat those of the last greedy :meth:`act`.
+
+        The harness asks for the clean counterfactual of each evaluation step
+        (the Q-values and action on the clean state) inside it, so both sides
+        of the comparison see the same random numbers (common random numbers):
+        what differs between them is the interference alone, and with no
+        interference AC-Rate is exactly 1 even for an agent that samples its
+        labels. On exit the streams continue from where the act left them. The
+        default (an agent that draws nothing when greedy) does nothing.
+        """
+        return nullcontext()
 
     @abc.abstractmethod
     def observe(

@@ -21,7 +21,8 @@ from __future__ import annotations
 
 import copy
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
 
@@ -43,6 +44,7 @@ from resilbench.agents.nn import (
     noisy_layers,
     set_noise,
 )
+from resilbench.agents.optim import FlatAdam
 from resilbench.agents.replay import Batch, FrameReplay, PrioritizedReplay
 from resilbench.agents.rng import MemberStreams
 from resilbench.errors import ConfigError
@@ -241,14 +243,14 @@ class DQNAgent(Agent):
         trained = [name for name, p in self.model.named_parameters() if p.requires_grad]
         self._flat = flatten_parameters(self.model, trained, grads=True)
         self._target_flat = flatten_parameters(self.target_model, trained, grads=False)
-        self.optimizer = torch.optim.Adam(
-            [self._flat], lr=self.config.lr, weight_decay=self.config.weight_decay, fused=True
-        )
+        self.optimizer = FlatAdam(self._flat, lr=self.config.lr, weight_decay=self.config.weight_decay)
         self._noisy = noisy_layers(self.model), noisy_layers(self.target_model)
         self._noise_size = sum(layer.noise_size for layer in self._noisy[0])
         self.replay = self.build_replay()
         self._needs_labels = self.uses_true_labels or bool(self.model.label_frames)
         self.streams = {name: MemberStreams(self.seeds, name) for name in ("explore", "replay", "noise", "labels")}
+        #: the label stream's position when the last greedy act started (see counterfactual_streams)
+        self._greedy_draws: np.ndarray | None = None
         #: env steps observed (the same for every member) and gradient steps taken
         self.steps = 0
         self.updates = 0
@@ -301,7 +303,7 @@ class DQNAgent(Agent):
             if mode == "sample":
                 u = self.streams["labels"].uniform((states.shape[1], k), members=index)
                 pick.uniforms = torch.as_tensor(u, dtype=torch.float32, device=self.device)
-        return model(states, labels, idx, pick, want_logits)
+        return model.forward(states, labels, idx, pick, want_logits)  # Module.__call__ costs more than this model
 
     def _set_noise(self, which: int, normals: np.ndarray | None) -> None:
         """Noise for the online (0) or target (1) model: fresh draws ``(S, n)`` or ``None`` (mean weights)."""
@@ -332,15 +334,18 @@ class DQNAgent(Agent):
     # ----------------------------------------------------------------- the Agent interface
 
     def act(self, states: np.ndarray, labels: np.ndarray | None, *, explore: bool) -> ActOutput:
+        if not explore:
+            self._greedy_draws = self.streams["labels"].counter.copy()  # for counterfactual_streams()
         x = self._state_tensor(states)[:, None]
         given = self._label_tensor(labels)[:, None] if labels is not None and self.uses_true_labels else None
         with torch.inference_mode():
             if explore and self._noise_size:
                 self._set_noise(0, self._fresh_noise())
             out = self._forward(self.model, x, given)
-            self._set_noise(0, None)
-        q = out.q[:, 0]
-        actions = q.argmax(dim=-1).cpu().numpy()
+            if self._noise_size:
+                self._set_noise(0, None)
+        q = out.q[:, 0].cpu().numpy()
+        actions = q.argmax(axis=-1)  # the first maximal index, as torch.argmax
         eps = self.config.epsilon(self.steps) if explore else 0.0
         if explore:
             u = self.streams["explore"].uniform((2,))
@@ -349,7 +354,7 @@ class DQNAgent(Agent):
         label_prob = None
         if out.label_logits is not None:
             label_prob = torch.sigmoid(out.label_logits[:, 0, -1]).cpu().numpy()
-        return ActOutput(actions=actions, q_values=q.cpu().numpy(), label_prob=label_prob, epsilon=eps)
+        return ActOutput(actions=actions, q_values=q, label_prob=label_prob, epsilon=eps)
 
     def observe(
         self,
@@ -418,15 +423,18 @@ class DQNAgent(Agent):
                 names.append("losses/label")
 
         self._flat.grad.zero_()  # every parameter's .grad is a view of this
-        with warnings.catch_warnings():
-            if not self.updates:  # autograd warns once per process that views of a flat tensor are not dense
-                warnings.filterwarnings("ignore", message="grad and param do not obey the gradient layout contract")
+        if self.updates:
             loss.sum().backward()  # summed over members: member k's gradient is its own loss's
+        else:
+            with warnings.catch_warnings():  # autograd warns once per process that views of a flat tensor are not dense
+                warnings.filterwarnings("ignore", message="grad and param do not obey the gradient layout contract")
+                loss.sum().backward()
         self.optimizer.step()
         with torch.no_grad():
             self._target_flat.lerp_(self._flat, cfg.tau)
-        self._set_noise(0, None)
-        self._set_noise(1, None)
+        if self._noise_size:
+            self._set_noise(0, None)
+            self._set_noise(1, None)
         self.updates += 1
         if isinstance(self.replay, PrioritizedReplay):
             self.replay.update_priorities(batch.slots, (target - q_taken).detach().cpu().numpy())
@@ -450,13 +458,42 @@ class DQNAgent(Agent):
         idx, _ = self._members(members)
         return torch.sigmoid(self.model.label_logits(self._state_tensor(states), idx)[..., -1])
 
+    @contextmanager
+    def evaluation_streams(self, key: int) -> Iterator[None]:
+        """Every stream at position ``(1 + key mod 2^30) * 2^32`` for every member, restored on exit.
+
+        Training draws stay below 2^32 per stream (a million env steps draw
+        tens of millions), so evaluation positions never meet training ones.
+        """
+        saved = {name: stream.counter.copy() for name, stream in self.streams.items()}
+        position = np.uint64((1 + int(key) % (1 << 30)) << 32)
+        for stream in self.streams.values():
+            stream.counter = np.full(self.n_members, position, dtype=np.uint64)
+        try:
+            yield
+        finally:
+            for name, stream in self.streams.items():
+                stream.counter = saved[name]
+
+    @contextmanager
+    def counterfactual_streams(self) -> Iterator[None]:
+        """The label stream back where the last greedy act started, then where that act left it."""
+        stream = self.streams["labels"]
+        after = stream.counter.copy()
+        if self._greedy_draws is not None:
+            stream.counter = self._greedy_draws
+        try:
+            yield
+        finally:
+            stream.counter = after
+
     # ----------------------------------------------------------------- checkpoints
 
     def state_dict(self) -> dict[str, Tensor]:
         """Weights, target weights, Adam moments and counters; member tensors lead with the member axis."""
         state = {f"model.{k}": v for k, v in self.model.state_dict().items()}
         state |= {f"target.{k}": v for k, v in self.target_model.state_dict().items()}
-        for name, value in self.optimizer.state.get(self._flat, {}).items():
+        for name, value in self.optimizer.state_dict().items():
             state[f"optim.{name}"] = value
         state["counters.steps"] = torch.tensor(self.steps, dtype=torch.int64)
         state["counters.updates"] = torch.tensor(self.updates, dtype=torch.int64)
@@ -471,8 +508,8 @@ class DQNAgent(Agent):
         self.model.load_state_dict(part("model."))
         self.target_model.load_state_dict(part("target."))
         moments = part("optim.")
-        if moments:  # fused Adam keeps even its step count on the parameters' device
-            self.optimizer.state[self._flat] = {k: v.detach().clone().to(self._flat.device) for k, v in moments.items()}
+        if moments:
+            self.optimizer.load_state_dict(moments)
         self.steps = int(state["counters.steps"])
         self.updates = int(state["counters.updates"])
         for name, stream in self.streams.items():

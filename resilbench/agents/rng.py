@@ -28,6 +28,8 @@ _M1 = np.uint64(0xBF58476D1CE4E5B9)
 _M2 = np.uint64(0x94D049BB133111EB)
 _S30, _S27, _S31, _S11 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(11)
 _TO_UNIT = 1.0 / float(1 << 53)
+#: draws of the same size computed at once for all members (see MemberStreams.uniform)
+BLOCK_DRAWS = 64
 
 
 def _mix(z: np.ndarray) -> np.ndarray:
@@ -52,29 +54,57 @@ class MemberStreams:
         salt = np.uint64(zlib.crc32(purpose.encode()) * 0x100000001B3 % (1 << 64))
         seeds64 = np.asarray([int(s) % (1 << 64) for s in seeds], dtype=np.uint64)
         self.keys = _mix(_mix(seeds64 + salt))
-        #: number of values each member has drawn so far
-        self.counter = np.zeros(len(seeds64), dtype=np.uint64)
+        self._counter = np.zeros(len(seeds64), dtype=np.uint64)
         self._arange = np.arange(1, 65, dtype=np.uint64)
+        # Draws for all members are served from a block of precomputed values (see uniform()).
+        self._block: np.ndarray | None = None
+        self._used = 0
+
+    @property
+    def counter(self) -> np.ndarray:
+        """Number of values each member has drawn so far (the stream's whole state)."""
+        return self._counter
+
+    @counter.setter
+    def counter(self, value: np.ndarray) -> None:
+        self._counter = np.asarray(value, dtype=np.uint64).copy()
+        self._block = None
 
     def uniform(self, shape: tuple[int, ...], members: np.ndarray | None = None) -> np.ndarray:
         """Uniform floats in [0, 1): an array ``(S', *shape)``, one row per member.
 
         Each member advances its own counter by ``prod(shape)``; with ``members``
         only those members draw (the others' streams are untouched).
+
+        A draw for all members is cut from a block of the next ``BLOCK_DRAWS``
+        such draws, computed at once: the stream is a function of the counter
+        alone, so a block gives exactly the values the draws would give one by
+        one, at a fraction of the per-call cost (the harness draws a few values
+        per member at every env step).
         """
         n = math.prod(shape)  # not np.prod: 16 us of overhead on a tuple
-        keys = self.keys if members is None else self.keys[members]
-        start = self.counter if members is None else self.counter[members]
+        if members is not None:
+            self._block = None  # the block assumed every member advances together
+            values = self._draw(self.keys[members], self._counter[members], n)
+            self._counter[members] += np.uint64(n)
+            return values.reshape((len(values), *shape))
+        block = self._block
+        if block is None or self._used + n > block.shape[1]:
+            block = self._block = self._draw(self.keys, self._counter, n * BLOCK_DRAWS)
+            self._used = 0
+        values = block[:, self._used : self._used + n]
+        self._used += n
+        self._counter += np.uint64(n)
+        return values.reshape((len(block), *shape))
+
+    def _draw(self, keys: np.ndarray, start: np.ndarray, n: int) -> np.ndarray:
+        """Values ``start + 1 .. start + n`` of each member's stream, ``(len(keys), n)``."""
         z = start[:, None] + self._steps(n)
         z *= _GAMMA
         z += keys[:, None]
         bits = _mix(z)
-        if members is None:
-            self.counter += np.uint64(n)
-        else:
-            self.counter[members] += np.uint64(n)
         bits >>= _S11
-        return (bits * _TO_UNIT).reshape((len(keys), *shape))
+        return bits * _TO_UNIT
 
     def _steps(self, n: int) -> np.ndarray:
         if self._arange.size < n:

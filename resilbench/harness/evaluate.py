@@ -30,6 +30,11 @@ def episode_seed(seed: int, condition: str, episode: int, base: int) -> int:
     return int(np.random.SeedSequence([base, seed, tag, episode]).generate_state(1)[0])
 
 
+def streams_key(name: str) -> int:
+    """The key of the agent's evaluation streams for a test condition (or ``"clever-q"``)."""
+    return zlib.crc32(name.encode())
+
+
 FIELDS = ("actions", "clean_actions", "labels", "label_probs", "clean_label_probs", "q_interfered", "q_clean", "rewards")
 
 
@@ -73,7 +78,25 @@ def evaluate(
     seed_base: int,
     observer: StepObserver | None = None,
 ) -> list[list[EpisodeTrace]]:
-    """Play ``episodes`` greedy episodes per member on ``env`` (autoreset disabled); return their traces."""
+    """Play ``episodes`` greedy episodes per member on ``env`` (autoreset disabled); return their traces.
+
+    The agent acts inside :meth:`~resilbench.agents.base.Agent.evaluation_streams` keyed by
+    ``condition``, so a member's traces depend on its own seed and weights alone.
+    """
+    with agent.evaluation_streams(streams_key(condition)):
+        return _evaluate(agent, env, seeds, condition, episodes, frame_stack, seed_base, observer)
+
+
+def _evaluate(
+    agent: Agent,
+    env: Any,
+    seeds: list[int],
+    condition: str,
+    episodes: int,
+    frame_stack: int,
+    seed_base: int,
+    observer: StepObserver | None,
+) -> list[list[EpisodeTrace]]:
     import torch
 
     n = agent.n_members
@@ -97,7 +120,7 @@ def evaluate(
     types = list(info.get("interference_type", [None] * n))
     while not finished.all():
         out = agent.act(history.frames, None, explore=False)
-        with torch.no_grad():
+        with torch.no_grad(), agent.counterfactual_streams():  # the clean twin of this step: same random draws
             clean_states = torch.as_tensor(clean.frames[:, None], dtype=torch.float32)
             q_clean = agent.q_values(clean_states, None)[:, 0].numpy()
             p_clean = agent.label_probs(clean_states)

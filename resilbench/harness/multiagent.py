@@ -74,7 +74,7 @@ import numpy as np
 from resilbench.agents.base import ActOutput, Agent
 from resilbench.errors import ConfigError, ResilbenchError
 from resilbench.harness import scoring
-from resilbench.harness.evaluate import FIELDS, EpisodeTrace, StepObserver, episode_seed
+from resilbench.harness.evaluate import FIELDS, EpisodeTrace, StepObserver, episode_seed, streams_key
 from resilbench.harness.history import History
 from resilbench.harness.protocol import Protocol, TestCondition
 from resilbench.harness.train import MemberLog, MemberSnapshots, divergence, record_evaluation
@@ -454,6 +454,20 @@ def evaluate_multiagent(
     states and interference. A trace holds the steps its agent was in the
     episode. ``observer`` sees agent 0 of each env, as member ``k`` = seed ``k``.
     """
+    with agent.evaluation_streams(streams_key(condition)):  # see evaluate(): a member's draws are its own
+        return _evaluate_multiagent(agent, envs, layout, condition, episodes, frame_stack, seed_base, observer)
+
+
+def _evaluate_multiagent(
+    agent: Agent,
+    envs: Sequence[Any],
+    layout: Layout,
+    condition: str,
+    episodes: int,
+    frame_stack: int,
+    seed_base: int,
+    observer: StepObserver | None,
+) -> list[list[list[EpisodeTrace]]]:
     import torch
 
     s_count, n_agents = layout.n_seeds, layout.n_agents
@@ -485,7 +499,7 @@ def evaluate_multiagent(
 
     while not finished.all():
         out = act(agent, layout, history.frames, None, explore=False)
-        with torch.no_grad():
+        with torch.no_grad(), agent.counterfactual_streams():  # the clean twin of this step: same random draws
             clean_states = torch.as_tensor(clean.frames[:, None], dtype=torch.float32)
             q_clean = agent.q_values(clean_states, None, members=members)[:, 0].numpy().astype(np.float64)
             p_clean = agent.label_probs(clean_states, members=members)
@@ -770,7 +784,8 @@ def run_multiagent(resolved: Resolved, seeds: list[int], request: RunRequest, sh
             predicts = resolved.agent.predicts_labels
             evaluations[condition.name] = [seed_condition_result(t, layout.agents, predicts) for t in traces]
             bar.advance()
-    clever = clever_q_per_seed(agent, layout, recorded_agent_states(env_spec, env_options, protocol), protocol)
+    with agent.evaluation_streams(streams_key("clever-q")):
+        clever = clever_q_per_seed(agent, layout, recorded_agent_states(env_spec, env_options, protocol), protocol)
     elapsed = time.perf_counter() - started
     return [
         {

@@ -19,7 +19,7 @@ import numpy as np
 
 from resilbench.errors import ConfigError, ResilbenchError
 from resilbench.harness import scoring
-from resilbench.harness.evaluate import evaluate
+from resilbench.harness.evaluate import evaluate, streams_key
 from resilbench.harness.protocol import Protocol, TestCondition, get_protocol
 from resilbench.harness.train import MemberLog, train
 from resilbench.plugins import get_plugins
@@ -285,7 +285,8 @@ def _train_and_score(resolved: Resolved, seeds: list[int], request: RunRequest, 
             env.close()
             evaluations[condition.name] = [scoring.condition_result(member, resolved.agent.predicts_labels) for member in traces]
             bar.advance()
-    clever = scoring.clever_q_per_member(agent, env_spec, protocol)
+    with agent.evaluation_streams(streams_key("clever-q")):
+        clever = scoring.clever_q_per_member(agent, env_spec, protocol)
     elapsed = time.perf_counter() - started
     runs = []
     for k, seed in enumerate(seeds):

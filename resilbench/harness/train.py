@@ -125,8 +125,11 @@ def train(
     last_metrics: dict[str, np.ndarray] = {}
     member_steps = np.zeros(n, dtype=np.int64)
     step = 0
+    stats: dict[str, Any] | None = None  # what on_step gets: it changes only when an episode ends or a member stops
 
     def stop(k: int, failure: str | None = None) -> None:
+        nonlocal stats
+        stats = None
         active[k] = False
         logs[k].stopped = True
         logs[k].failure = failure
@@ -173,7 +176,9 @@ def train(
         if step % protocol.eval_every_steps == 0 and active.any():
             record_evaluation(logs, active, member_steps, evaluate_fn(), target, stop)
         if on_step is not None:
-            on_step(step, {"episodes": [len(log.episode_returns) for log in logs], "active": int(active.sum())})
+            if stats is None or any_done:
+                stats = {"episodes": [len(log.episode_returns) for log in logs], "active": int(active.sum())}
+            on_step(step, stats)
 
     snapshots.restore()
     for k, log in enumerate(logs):
