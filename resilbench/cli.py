@@ -111,7 +111,8 @@ def _parse_list(raw: str | None, kind: type, flag: str) -> tuple[Any, ...] | Non
 @cli.command()
 @click.option("--env", "env_id", default="cartpole-v0", show_default=True, help="Environment id (the paper's Env1 by default).")
 @click.option("--agent", "agent_id", default="dqn", show_default=True, help="Agent id.")
-@click.option("--interference", "interference_id", default="blackout", show_default=True, help="Training and test interference type.")
+@click.option("--interference", "interference_id", default="blackout", show_default=True,
+              help="Training and test interference type; a comma-separated list trains one run per type in one batched model.")
 @click.option("--level", type=float, default=None, help="Training interference probability in [0, 1] (protocol default: 0.2).")
 @click.option("--test-interference", default=None, help="Test on another interference type (transfer); default: the training type.")
 @click.option("--seed", type=int, default=0, show_default=True, help="First seed.")
@@ -142,33 +143,43 @@ def run(env_id: str, agent_id: str, interference_id: str, level: float | None, t
     return per test level, CLEVER-Q, AC-Rate and label accuracy. Rerunning the
     same command reuses the seeds that already finished.
     """
-    from resilbench.harness.run import RunRequest, run_benchmark
+    from resilbench.harness.run import RunRequest, run_benchmarks
     from resilbench.harness.report import print_summary
 
-    request = RunRequest(
-        env_id=env_id,
-        agent_id=agent_id,
-        interference_id=interference_id,
-        level=level,
-        test_interference_id=test_interference,
-        first_seed=seed,
-        n_seeds=n_seeds,
-        protocol_id=protocol_id,
-        out_dir=out_dir,
-        agent_options=_parse_pairs(agent_options, "-o"),
-        interference_options=_parse_pairs(interference_options, "-i"),
-        env_options=_parse_pairs(env_options, "-e"),
-        record=record,
-        record_episodes=record_episodes,
-        record_seeds=_parse_list(record_seeds, int, "--record-seeds"),
-        record_conditions=_parse_list(record_conditions, str, "--record-conditions"),
-        record_saliency=record_saliency,
-        record_jpeg_quality=record_jpeg,
-        shared_parameters=shared_parameters,
-    )
-    result = run_benchmark(request, progress=not quiet)
-    print_summary(result)
-    if result.document["status"] != "ok":
+    kinds = [k.strip() for k in interference_id.split(",")]
+    if not all(kinds):
+        raise ResilbenchError(f"--interference: empty type in {interference_id!r}")
+    if len(kinds) > 1 and record:
+        raise ResilbenchError("--record PATH names one file: with several interference types use --record alone "
+                          "(each run records into its own directory)")
+    requests = [
+        RunRequest(
+            env_id=env_id,
+            agent_id=agent_id,
+            interference_id=kind,
+            level=level,
+            test_interference_id=test_interference,
+            first_seed=seed,
+            n_seeds=n_seeds,
+            protocol_id=protocol_id,
+            out_dir=out_dir,
+            agent_options=_parse_pairs(agent_options, "-o"),
+            interference_options=_parse_pairs(interference_options, "-i"),
+            env_options=_parse_pairs(env_options, "-e"),
+            record=record,
+            record_episodes=record_episodes,
+            record_seeds=_parse_list(record_seeds, int, "--record-seeds"),
+            record_conditions=_parse_list(record_conditions, str, "--record-conditions"),
+            record_saliency=record_saliency,
+            record_jpeg_quality=record_jpeg,
+            shared_parameters=shared_parameters,
+        )
+        for kind in kinds
+    ]
+    results = run_benchmarks(requests, progress=not quiet)
+    for result in results:
+        print_summary(result)
+    if any(result.document["status"] != "ok" for result in results):
         sys.exit(1)
 
 

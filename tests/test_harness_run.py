@@ -6,7 +6,7 @@ import pytest
 from click.testing import CliRunner
 
 from resilbench.cli import cli
-from resilbench.harness.run import RunRequest, finished_seeds, resolve, run_benchmark
+from resilbench.harness.run import RunRequest, finished_seeds, resolve, run_benchmark, run_benchmarks
 from resilbench.plugins import get_plugins
 from resilbench.results import read_json, validate
 
@@ -147,3 +147,19 @@ def test_a_seed_in_a_batch_scores_exactly_as_alone(agent, tmp_path):
     runs = batch.document["runs"]
     assert len({r["train"]["env_steps"] for r in runs}) > 1  # the seeds trained for different lengths
     assert numbers(runs[1:2]) == numbers(alone.document["runs"])
+
+
+@pytest.mark.parametrize("agent", ["dqn", "ciq"])
+def test_runs_batched_across_interferences_score_exactly_as_alone(agent, tmp_path):
+    """One batched model for several interference types (and levels) gives each run its own numbers."""
+    cells = [("blackout", None), ("gaussian", 0.4), ("fgsm", None)]
+    requests = [RunRequest(agent_id=agent, interference_id=kind, level=level, protocol_id="smoke-v1",
+                           out_dir=str(tmp_path / "together"), n_seeds=2) for kind, level in cells]
+    together = run_benchmarks(requests, progress=False)
+    for (kind, level), outcome in zip(cells, together, strict=True):
+        alone = run_benchmark(RunRequest(agent_id=agent, interference_id=kind, level=level, protocol_id="smoke-v1",
+                                         out_dir=str(tmp_path / "alone"), n_seeds=2), progress=False)
+        assert outcome.run_dir.name == alone.run_dir.name
+        assert outcome.document["config_hash"] == alone.document["config_hash"]
+        assert numbers(outcome.document["runs"]) == numbers(alone.document["runs"])
+    assert numbers(together[0].document["runs"]) != numbers(together[1].document["runs"])

@@ -9,8 +9,10 @@ hash) and trains only the missing ones, in one batched model.
 
 from __future__ import annotations
 
+import json
 import re
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, is_dataclass
 from pathlib import Path
 from typing import Any
@@ -190,74 +192,130 @@ def finished_seeds(resolved: Resolved) -> dict[int, dict[str, Any]]:
 
 
 def run_benchmark(request: RunRequest, progress: bool = True) -> RunOutcome:
-    resolved = resolve(request)
-    started = time.perf_counter()
-    runs = finished_seeds(resolved)
-    todo = [s for s in resolved.seeds if s not in runs]
-    recorder = None
-    if request.record is not None and todo:
-        from resilbench.recording.recorder import open_recorder
+    """Run ``request``: train the seeds not already on disk, evaluate, score, write results.json."""
+    return run_benchmarks([request], progress)[0]
 
-        recorder = open_recorder(_recording_path(resolved, request), resolved.env, resolved, request)
-    try:
-        groups = [todo] if resolved.agent.batched else [[s] for s in todo]
-        if resolved.env.observation == "multi-agent":
-            from resilbench.harness.multiagent import run_multiagent as train_and_score
-        else:
-            train_and_score = _train_and_score
-        for group in groups if todo else []:
-            for seed_run in train_and_score(resolved, group, request, progress, recorder):
+
+def run_benchmarks(requests: Sequence[RunRequest], progress: bool = True) -> list[RunOutcome]:
+    """Run several requests; those that differ only in their interference share one batched model.
+
+    Every request is resolved (and so validated) before any work starts. Runs
+    with the same protocol, env, env options, agent, agent config and seeds
+    still to do train as one batch (see :mod:`resilbench.harness.concat`):
+    each gets exactly the numbers it gets alone, for a fraction of the work.
+    Recorded runs and multi-agent envs run one at a time.
+    """
+    resolved = [resolve(request) for request in requests]
+    dirs = [r.run_dir for r in resolved]
+    if len(set(dirs)) < len(dirs):
+        raise ConfigError("two of the requested runs are the same run (same config): list each once")
+    runs = [finished_seeds(r) for r in resolved]
+    todo = [[s for s in r.seeds if s not in done] for r, done in zip(resolved, runs, strict=True)]
+    wall_time = [0.0] * len(resolved)  # each run's share of the batches it trained in
+    for batch, seeds in _batches(resolved, requests, todo):
+        started = time.perf_counter()
+        first = batch[0]
+        request = requests[first]
+        recorder = None
+        if request.record is not None:
+            from resilbench.recording.recorder import open_recorder
+
+            recorder = open_recorder(_recording_path(resolved[first], request), resolved[first].env,
+                                     resolved[first], request)
+        try:
+            if resolved[first].env.observation == "multi-agent":
+                from resilbench.harness.multiagent import run_multiagent
+
+                results = [run_multiagent(resolved[first], seeds, request, progress, recorder)]
+            else:
+                results = _train_and_score([resolved[i] for i in batch], seeds, request, progress, recorder)
+        finally:
+            if recorder is not None:
+                recorder.close()
+        for i, seed_runs in zip(batch, results, strict=True):
+            for seed_run in seed_runs:
                 write_json_atomic(
-                    _seed_path(resolved.run_dir, seed_run["seed"]),
-                    {"config_hash": resolved.config_hash, "run": seed_run},
+                    _seed_path(resolved[i].run_dir, seed_run["seed"]),
+                    {"config_hash": resolved[i].config_hash, "run": seed_run},
                 )
-                runs[seed_run["seed"]] = seed_run
-    finally:
-        if recorder is not None:
-            recorder.close()
-    ordered = [runs[s] for s in resolved.seeds]
-    document = _document(resolved, ordered, time.perf_counter() - started, request)
-    validate(document, "results", where="results.json")
-    write_json_atomic(resolved.run_dir / "results.json", document)
-    return RunOutcome(resolved.run_dir, document)
+                runs[i][seed_run["seed"]] = seed_run
+            wall_time[i] += (time.perf_counter() - started) / len(batch)
+    outcomes = []
+    for r, request, done, seconds in zip(resolved, requests, runs, wall_time, strict=True):
+        document = _document(r, [done[s] for s in r.seeds], seconds, request)
+        validate(document, "results", where="results.json")
+        write_json_atomic(r.run_dir / "results.json", document)
+        outcomes.append(RunOutcome(r.run_dir, document))
+    return outcomes
+
+
+def _batches(resolved: list[Resolved], requests: Sequence[RunRequest],
+             todo: list[list[int]]) -> list[tuple[list[int], list[int]]]:
+    """What to train together: (indices of runs, their seeds), one batched model each (see :func:`run_benchmarks`)."""
+    batches: dict[str, tuple[list[int], list[int]]] = {}
+    for i, (r, request) in enumerate(zip(resolved, requests, strict=True)):
+        if not todo[i]:
+            continue
+        if not r.agent.batched:  # one model per seed
+            for seed in todo[i]:
+                batches[f"{i}/{seed}"] = ([i], [seed])
+            continue
+        alone = request.record is not None or r.env.observation == "multi-agent"
+        key = str(i) if alone else json.dumps([r.protocol.id, r.config["env"], r.config["agent"], todo[i]],
+                                              sort_keys=True, default=str)
+        batches.setdefault(key, ([], todo[i]))[0].append(i)
+    return list(batches.values())
 
 
 def _recording_path(resolved: Resolved, request: RunRequest) -> str:
     return request.record or str(resolved.run_dir / "rollouts.rrd")
 
 
-def _train_and_score(resolved: Resolved, seeds: list[int], request: RunRequest, show: bool,
-                     recorder: Any = None) -> list[dict[str, Any]]:
+def _train_and_score(cells: list[Resolved], seeds: list[int], request: RunRequest, show: bool,
+                     recorder: Any = None) -> list[list[dict[str, Any]]]:
+    """Train ``seeds`` of every run in ``cells`` (same agent and env) as one batched model; score each run.
+
+    Member ``c * len(seeds) + k`` is seed ``seeds[k]`` of run ``cells[c]``. Returns
+    each run's per-seed results.
+    """
+    import gymnasium as gym
     import torch
 
     from resilbench.agents.factory import make_agent
+    from resilbench.harness.concat import ConcatVectorEnv
     from resilbench.harness.progress import Progress
     from resilbench.make import make_vector_env
 
     torch.set_num_threads(1)  # small models: one thread is fastest, and results do not depend on thread count
-    protocol, env_spec = resolved.protocol, resolved.env
+    first = cells[0]
+    protocol, env_spec = first.protocol, first.env
     started = time.perf_counter()
-    agent = make_agent(resolved.agent, env_spec, seeds, request.agent_options,
-                       env_options={k: parse_value(v) for k, v in request.env_options.items()})
-    train_options = resolved.config["interference"]["train"]["options"]
-    test_options = resolved.config["interference"]["test"]["options"]
+    members = seeds * len(cells)
+    env_options = {k: parse_value(v) for k, v in request.env_options.items()}
+    agent = make_agent(first.agent, env_spec, members, request.agent_options, env_options=env_options)
 
-    import gymnasium as gym
+    def vector_env(phase: str, condition: Callable[[Resolved], TestCondition], autoreset: Any) -> Any:
+        """Every cell's env for ``phase`` ("train" or "test") under its own interference, as one vector env."""
+        parts = []
+        for cell in cells:
+            settings = cell.config["interference"][phase]
+            kind = cell.train_interference if phase == "train" else cell.test_interference
+            c = condition(cell)
+            parts.append(make_vector_env(
+                env_spec.id, len(seeds), interference=kind.id, level=c.level, seeds=seeds, autoreset=autoreset,
+                env_options=env_options, schedule=c.schedule, **c.options, **without_schedule(settings["options"]),
+            ))
+        return parts[0] if len(parts) == 1 else ConcatVectorEnv(parts)
 
-    def vector_env(interference: str, condition: TestCondition, options: dict[str, Any], autoreset: Any):
-        return make_vector_env(
-            env_spec.id, len(seeds), interference=interference, level=condition.level, seeds=seeds,
-            autoreset=autoreset, env_options={k: parse_value(v) for k, v in request.env_options.items()},
-            schedule=condition.schedule, **condition.options, **without_schedule(options),
-        )
+    def train_condition(cell: Resolved) -> TestCondition:
+        return TestCondition(name="train-eval", schedule=protocol.train_schedule, level=cell.level)
 
-    train_condition = TestCondition(name="train-eval", schedule=protocol.train_schedule, level=resolved.level)
-    train_env = vector_env(resolved.train_interference.id, train_condition, train_options, gym.vector.AutoresetMode.SAME_STEP)
-    eval_env = vector_env(resolved.train_interference.id, train_condition, train_options, gym.vector.AutoresetMode.DISABLED)
+    train_env = vector_env("train", train_condition, gym.vector.AutoresetMode.SAME_STEP)
+    eval_env = vector_env("train", train_condition, gym.vector.AutoresetMode.DISABLED)
 
     def periodic_evaluation() -> np.ndarray:
         memory = agent.episode_memory()  # evaluation plays its own episodes; training's resume afterwards
-        traces = evaluate(agent, eval_env, seeds, "train-eval", protocol.eval_episodes_during_training,
+        traces = evaluate(agent, eval_env, members, "train-eval", protocol.eval_episodes_during_training,
                           env_spec.frame_stack, protocol.eval_seed_base)
         agent.restore_episode_memory(memory)
         return np.array([np.mean([t.total_return for t in member]) for member in traces])
@@ -269,8 +327,9 @@ def _train_and_score(resolved: Resolved, seeds: list[int], request: RunRequest, 
         def on_metrics(step: int, metrics: dict[str, np.ndarray], active: np.ndarray) -> None:
             recorder.train_scalars(step, metrics, seeds, active)
 
-    with Progress(show, total_episodes=protocol.max_train_episodes * len(seeds), label=f"train {resolved.agent.id}") as bar:
-        logs = train(agent, resolved.agent.uses_labels, train_env, seeds, protocol, env_spec.target,
+    label = f"train {first.agent.id}" + (f" x {len(cells)} interferences" if len(cells) > 1 else "")
+    with Progress(show, total_episodes=protocol.max_train_episodes * len(members), label=label) as bar:
+        logs = train(agent, first.agent.uses_labels, train_env, members, protocol, env_spec.target,
                      env_spec.frame_stack, periodic_evaluation, on_step=bar.update, on_metrics=on_metrics)
     train_env.close()
     eval_env.close()
@@ -278,29 +337,33 @@ def _train_and_score(resolved: Resolved, seeds: list[int], request: RunRequest, 
     evaluations: dict[str, list[dict[str, Any]]] = {}
     with Progress(show, total_episodes=len(protocol.test_conditions), label="evaluate") as bar:
         for condition in protocol.test_conditions:
-            env = vector_env(resolved.test_interference.id, condition, test_options, gym.vector.AutoresetMode.DISABLED)
+            env = vector_env("test", lambda cell, condition=condition: condition, gym.vector.AutoresetMode.DISABLED)
             observer = recorder.for_condition(condition.name, seeds=seeds) if recorder is not None else None
-            traces = evaluate(agent, env, seeds, condition.name, protocol.test_episodes, env_spec.frame_stack,
+            traces = evaluate(agent, env, members, condition.name, protocol.test_episodes, env_spec.frame_stack,
                               protocol.eval_seed_base, observer=observer)
             env.close()
-            evaluations[condition.name] = [scoring.condition_result(member, resolved.agent.predicts_labels) for member in traces]
+            evaluations[condition.name] = [scoring.condition_result(member, first.agent.predicts_labels) for member in traces]
             bar.advance()
     with agent.evaluation_streams(streams_key("clever-q")):
         clever = scoring.clever_q_per_member(agent, env_spec, protocol)
     elapsed = time.perf_counter() - started
-    runs = []
-    for k, seed in enumerate(seeds):
-        log: MemberLog = logs[k]
-        runs.append({
-            "seed": seed,
-            "status": "failed" if log.failure else "ok",
-            "failure_reason": log.failure,
-            "wall_time_s": elapsed / len(seeds),
-            "train": log.to_dict(),
-            "eval": {name: results[k] for name, results in evaluations.items()},
-            "clever_q": clever[k],
-        })
-    return runs
+    results: list[list[dict[str, Any]]] = []
+    for c in range(len(cells)):
+        runs = []
+        for k, seed in enumerate(seeds):
+            m = c * len(seeds) + k
+            log: MemberLog = logs[m]
+            runs.append({
+                "seed": seed,
+                "status": "failed" if log.failure else "ok",
+                "failure_reason": log.failure,
+                "wall_time_s": elapsed / len(members),
+                "train": log.to_dict(),
+                "eval": {name: per_member[m] for name, per_member in evaluations.items()},
+                "clever_q": clever[m],
+            })
+        results.append(runs)
+    return results
 
 
 def without_schedule(options: dict[str, Any]) -> dict[str, Any]:
@@ -333,4 +396,4 @@ def _document(resolved: Resolved, runs: list[dict[str, Any]], wall_time: float, 
     }
 
 
-__all__ = ["RunOutcome", "RunRequest", "resolve", "run_benchmark", "ResilbenchError"]
+__all__ = ["RunOutcome", "RunRequest", "resolve", "run_benchmark", "run_benchmarks", "ResilbenchError"]
