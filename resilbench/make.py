@@ -6,7 +6,9 @@ wraps it with :class:`~resilbench.interference.wrappers.InterferenceWrapper`
 (or the PettingZoo wrapper for multi-agent envs). Interference defaults come
 from ``EnvSpec.interference_defaults``; the calibration that Gaussian noise,
 vector ``eps`` and white-out need is recorded on a separate fresh env, as
-``EnvSpec.calibration`` says, and cached.
+``EnvSpec.calibration`` says, and cached. ``make_vector_env`` runs many copies
+in the spec's native vector env (``EnvSpec.vector_entry_point``) when it has
+one, else in Gymnasium's ``SyncVectorEnv``.
 """
 
 from __future__ import annotations
@@ -90,6 +92,17 @@ def make_env(
 AUTORESET = {"same-step": "SAME_STEP", "next-step": "NEXT_STEP", "disabled": "DISABLED"}
 
 
+def _native_vector_env(spec: EnvSpec, n: int, mode: Any, kwargs: Mapping[str, Any]) -> Any | None:
+    """The spec's native vector env, or None when it has none or it does not support these kwargs."""
+    factory = spec.load_vector()
+    if factory is None:
+        return None
+    try:
+        return factory(n, mode, **kwargs)
+    except ConfigError:  # e.g. render_mode: SyncVectorEnv over the entry point's envs supports it
+        return None
+
+
 def make_vector_env(
     env_id: str,
     n: int,
@@ -98,7 +111,7 @@ def make_vector_env(
     seeds: int | Sequence[int] | None = None,
     *,
     autoreset: Any = "same-step",
-    vectorization: str = "sync",
+    vectorization: str = "auto",
     env_options: Mapping[str, Any] | None = None,
     **options: Any,
 ) -> Any:
@@ -108,8 +121,12 @@ def make_vector_env(
     for its first reset and its interference. ``autoreset`` is
     ``"same-step"`` (the default, the mode the harness trains with),
     ``"next-step"``, ``"disabled"`` or a ``gymnasium.vector.AutoresetMode``.
-    ``vectorization`` is ``"sync"`` (fastest for small envs) or ``"async"``
-    (one process per sub-env).
+    ``vectorization`` is ``"auto"`` (the default: the spec's native vector
+    env, ``EnvSpec.vector_entry_point``, when it has one and supports
+    ``env_options``, else ``"sync"``), ``"sync"`` (Gymnasium's
+    ``SyncVectorEnv``, fastest for small envs without a native one) or
+    ``"async"`` (one process per sub-env). A native vector env gives exactly
+    what ``"sync"`` gives. Calibration always rolls out a single env.
     """
     import gymnasium as gym
 
@@ -126,13 +143,14 @@ def make_vector_env(
         mode = gym.vector.AutoresetMode[AUTORESET[autoreset]]
     else:
         raise ConfigError(f"autoreset must be one of {', '.join(AUTORESET)}, got {autoreset!r}")
+    if vectorization not in ("auto", "sync", "async"):
+        raise ConfigError(f"vectorization must be 'auto', 'sync' or 'async', got {vectorization!r}")
     make, kwargs = _factory(spec, env_options)
-    if vectorization == "sync":
-        vec = gym.vector.SyncVectorEnv([make] * n, autoreset_mode=mode)
-    elif vectorization == "async":
+    vec = _native_vector_env(spec, n, mode, kwargs) if vectorization == "auto" else None
+    if vec is None and vectorization == "async":
         vec = gym.vector.AsyncVectorEnv([make] * n, autoreset_mode=mode)
-    else:
-        raise ConfigError(f"vectorization must be 'sync' or 'async', got {vectorization!r}")
+    elif vec is None:
+        vec = gym.vector.SyncVectorEnv([make] * n, autoreset_mode=mode)
     return VectorInterferenceWrapper(
         vec,
         interference,

@@ -109,6 +109,8 @@ class EnvSpec(Spec):
     ``entry_point`` names a callable ``make(**kwargs) -> gymnasium.Env`` (or a
     PettingZoo ``ParallelEnv`` when ``observation == "multi-agent"``). The env
     returns single frames; agents stack the last ``frame_stack`` of them.
+    ``vector_entry_point`` optionally names a faster way to run many copies
+    (see :meth:`load_vector`).
     """
 
     observation: ObservationKind = field(kw_only=True)
@@ -129,14 +131,36 @@ class EnvSpec(Spec):
     calibration: Mapping[str, Any] = field(default_factory=dict, kw_only=True)
     #: names of the observation dimensions (vector envs), for recordings and docs
     obs_names: tuple[str, ...] = field(default=(), kw_only=True)
+    #: ``"module:attr"`` of ``make(num_envs, autoreset_mode, **kwargs) -> gymnasium.vector.VectorEnv``: a
+    #: native vector env that behaves exactly like ``SyncVectorEnv`` over the entry point's envs
+    vector_entry_point: str | None = field(default=None, kw_only=True)
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.vector_entry_point is not None and ":" not in self.vector_entry_point:
+            raise ResilbenchError(
+                f"{self.id}: vector entry point {self.vector_entry_point!r} must look like 'module:attr'"
+            )
         for name in ("kwargs", "agent_defaults", "interference_defaults", "calibration"):
             object.__setattr__(self, name, _frozen(getattr(self, name)))
         object.__setattr__(self, "obs_names", tuple(self.obs_names))
         if self.frame_stack < 1:
             raise ResilbenchError(f"{self.id}: frame_stack must be >= 1")
+
+    def load_vector(self) -> Any | None:
+        """Import and return the callable behind ``vector_entry_point`` (``None`` when the spec has none).
+
+        It is called as ``make(num_envs, autoreset_mode, **kwargs)`` with the
+        entry point's kwargs, returns a ``gymnasium.vector.VectorEnv`` whose
+        sub-env ``j`` behaves exactly (bitwise) like the entry point's env with
+        the same seeds and actions, in ``SyncVectorEnv``'s layout (infos,
+        autoreset), and raises :class:`~resilbench.errors.ConfigError` for
+        kwargs it does not support, so the caller can use ``SyncVectorEnv``.
+        """
+        if self.vector_entry_point is None:
+            return None
+        self.check_available()
+        return load_entry_point(self.vector_entry_point)
 
 
 @dataclass(frozen=True)

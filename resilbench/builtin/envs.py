@@ -106,6 +106,9 @@ VECTOR_CALIBRATION: Mapping[str, int] = {"episodes": 20, "seed": 0}
 # Pixel frames are few but large: five episodes give millions of pixel samples.
 PIXEL_CALIBRATION: Mapping[str, int] = {"episodes": 5, "seed": 0}
 
+#: numpy CartPole vector env, exactly equal to SyncVectorEnv over CartPole envs (docs/envs.md)
+CARTPOLE_VECTOR = "resilbench.envs.cartpole_vector:make_vector"
+
 # -- observation names --------------------------------------------------------------
 
 CARTPOLE_OBS = ("cart_position", "cart_velocity", "pole_angle", "pole_angular_velocity")
@@ -174,6 +177,7 @@ def _specs() -> list[EnvSpec]:
             agent_defaults=CARTPOLE_AGENT,
             calibration=VECTOR_CALIBRATION,
             obs_names=CARTPOLE_OBS,
+            vector_entry_point=CARTPOLE_VECTOR,
         ),
         EnvSpec(
             id="cartpole-v1",
@@ -189,6 +193,7 @@ def _specs() -> list[EnvSpec]:
             agent_defaults=CARTPOLE_AGENT,
             calibration=VECTOR_CALIBRATION,
             obs_names=CARTPOLE_OBS,
+            vector_entry_point=CARTPOLE_VECTOR,
         ),
         EnvSpec(
             id="lunarlander-v3",

@@ -113,7 +113,7 @@ def resolve(request: RunRequest) -> Resolved:
     test_options = interference_params(test_intf, env, interference_options)
     config = {
         "protocol_id": protocol.id,
-        "env": {"id": env.id, "options": dict(request.env_options), "spec": env.to_dict()},
+        "env": {"id": env.id, "options": dict(request.env_options), "spec": _numbers_spec(env)},
         "agent": {"id": agent.id, "config": agent_config, "spec": agent.to_dict()}
         | ({"shared_parameters": request.shared_parameters} if env.observation == "multi-agent" else {}),
         "interference": {
@@ -129,6 +129,13 @@ def resolve(request: RunRequest) -> Resolved:
         name += "__shared"
     run_dir = Path(request.out_dir) / f"{re.sub(r'[^A-Za-z0-9_.=-]+', '_', name)}__{chash[:8]}"
     return Resolved(protocol, env, agent, train_intf, test_intf, level, seeds, agent_config, config, chash, run_dir)
+
+
+def _numbers_spec(env: EnvSpec) -> dict[str, Any]:
+    """The env spec as it enters the config hash: without ``vector_entry_point``, which must not change results."""
+    spec = env.to_dict()
+    spec.pop("vector_entry_point", None)
+    return spec
 
 
 def parse_value(value: Any) -> Any:
