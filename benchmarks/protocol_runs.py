@@ -3,14 +3,15 @@
 Each run is ``resilbench run ...`` in a fresh process (:mod:`benchmarks.phases`
 adds phase timers), so its wall time includes imports and its peak memory is
 its own: the maximum resident set size that ``os.wait4`` reports for that
-child, started from a small launcher process (see :data:`_LAUNCHER`). Cells
-of the grid run one after another by default (``jobs=1``), each one
-``resilbench run`` with all its seeds in one batched model.
+child, started from a small launcher process (see :data:`_LAUNCHER`). The
+grid is one ``resilbench run --interference gaussian,fgsm,blackout,frozen
+--seeds 10`` per agent (its 4 x 10 runs in one batched model), ``jobs`` at a
+time; ``per_cell`` runs one command per (agent, type) cell instead.
 
 When the full grid would take too long, run a subset (``agents=...``) and
-:func:`extrapolate`: an agent that was not run is estimated, type by type, by
-the mean of the measured agents from the same module (same network family:
-``dqn``, ``classifier``, ``ciq``), else of all measured agents.
+:func:`extrapolate`: an agent that was not run is estimated, command by
+command, by the mean of the measured agents from the same module (same
+network family: ``dqn``, ``classifier``, ``ciq``), else of all measured agents.
 """
 
 from __future__ import annotations
@@ -93,27 +94,37 @@ def grid(
     seeds: int = GRID_SEEDS,
     protocol: str = "ciq-aaai22-v1",
     jobs: int = 1,
+    per_cell: bool = False,
     on_cell: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
-    """Every (agent, type) cell as one ``resilbench run --seeds N``; cells run ``jobs`` at a time."""
-    cells = [(a, t) for a in agents for t in types]
+    """The grid as ``resilbench run`` commands, ``jobs`` at a time.
 
-    def one(cell: tuple[str, str]) -> dict[str, Any]:
-        agent, kind = cell
+    By default one command per agent trains all ``types`` in one batched model
+    (``--interference gaussian,fgsm,...``: each type's run gets exactly its own
+    numbers, see ``resilbench.harness.concat``); ``per_cell`` runs one command per
+    (agent, type) cell instead.
+    """
+    units = [(a, [t]) for a in agents for t in types] if per_cell else [(a, list(types)) for a in agents]
+
+    def one(unit: tuple[str, list[str]]) -> dict[str, Any]:
+        agent, kinds = unit
+        kind = ",".join(kinds)
         args = ["--agent", agent, "--interference", kind, "--seeds", str(seeds), "--protocol", protocol]
-        result = {"agent": agent, "interference": kind, **resilbench_run(args, work_dir, f"{agent}__{kind}")}
+        result = {"agent": agent, "interference": kind, "cells": len(kinds),
+                  **resilbench_run(args, work_dir, f"{agent}__{'_'.join(kinds)}")}
         if on_cell is not None:
             on_cell(result)
         return result
 
     started = time.perf_counter()
     with ThreadPoolExecutor(max_workers=jobs) as pool:  # threads only wait on child processes
-        results = list(pool.map(one, cells))
+        results = list(pool.map(one, units))
     return {
         "agents": list(agents), "types": list(types), "seeds": seeds, "protocol": protocol, "jobs": jobs,
+        "per_cell": per_cell,
         "wall_s": time.perf_counter() - started,
         "peak_rss_mb": max(r["peak_rss_mb"] for r in results) * (jobs if jobs > 1 else 1),
-        "peak_rss_note": "largest cell" if jobs == 1 else f"largest cell x {jobs} concurrent cells (upper bound)",
+        "peak_rss_note": "largest command" if jobs == 1 else f"largest command x {jobs} at a time (upper bound)",
         "failed_cells": [f"{r['agent']}/{r['interference']}" for r in results if r["returncode"] != 0],
         "cells": results,
     }

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 from collections.abc import Callable, Sequence
@@ -127,12 +128,14 @@ def part_grid(args: argparse.Namespace) -> dict[str, Any]:
 
     say(f"  grid progress: {progress}")
     result = protocol_runs.grid(args.work_dir, agents=args.grid_agents, types=args.grid_types,
-                                seeds=args.grid_seeds, protocol=args.protocol, jobs=args.grid_jobs, on_cell=on_cell)
+                                seeds=args.grid_seeds, protocol=args.protocol, jobs=args.grid_jobs,
+                                per_cell=args.grid_per_cell, on_cell=on_cell)
     full = set(args.grid_agents) >= set(protocol_runs.GRID_AGENTS) and set(args.grid_types) >= set(protocol_runs.GRID_TYPES)
     if not full:
-        # over all agents, for the types that were run
+        # over all agents, for the types that were run (one command per agent unless per cell)
+        kinds = args.grid_types if args.grid_per_cell else [",".join(args.grid_types)]
         result["extrapolated"] = protocol_runs.extrapolate(
-            [c for c in result["cells"] if c["returncode"] == 0], types=args.grid_types, jobs=args.grid_jobs)
+            [c for c in result["cells"] if c["returncode"] == 0], types=kinds, jobs=args.grid_jobs)
     return result
 
 
@@ -286,7 +289,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--grid-agents", type=_list(str), default=list(GRID_AGENTS))
     p.add_argument("--grid-types", type=_list(str), default=list(GRID_TYPES))
     p.add_argument("--grid-seeds", type=int, default=GRID_SEEDS)
-    p.add_argument("--grid-jobs", type=int, default=1, help="grid cells run at the same time (default: one after another)")
+    p.add_argument("--grid-jobs", type=int, default=os.cpu_count() or 1,
+                   help="grid commands run at the same time (default: one per CPU core)")
+    p.add_argument("--grid-per-cell", action="store_true",
+                   help="one resilbench run per (agent, type) cell, instead of one per agent with its types batched")
     p.add_argument("--cprofile", action="store_true", help="also write a cProfile of each profiled run")
     p.add_argument("--work-dir", type=Path, default=None, help="where runs, logs and profiles go (default: a new temp dir)")
     p.add_argument("--out", type=Path, default=None, help=f"JSON file to write (default: {RESULTS_DIR.name}/<date>.json)")
