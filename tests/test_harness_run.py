@@ -149,13 +149,22 @@ def test_a_seed_in_a_batch_scores_exactly_as_alone(agent, tmp_path):
     assert numbers(runs[1:2]) == numbers(alone.document["runs"])
 
 
-@pytest.mark.parametrize("agent", ["dqn", "ciq"])
-def test_runs_batched_across_interferences_score_exactly_as_alone(agent, tmp_path):
-    """One batched model for several interference types (and levels) gives each run its own numbers."""
+@pytest.mark.parametrize("agent", ["dqn", "ciq", "per", "noisynet", "dqn-sa"])
+def test_runs_batched_across_interferences_score_exactly_as_alone(agent, tmp_path, monkeypatch):
+    """One batched model for several interference types (and levels) gives each run its own numbers.
+
+    Members that stop early move into smaller agents on the way (compaction), which must change nothing.
+    """
+    from resilbench.agents.dqn import DQNAgent
+
+    compactions = []
+    subset = DQNAgent.subset
+    monkeypatch.setattr(DQNAgent, "subset", lambda self, members: compactions.append(len(members)) or subset(self, members))
     cells = [("blackout", None), ("gaussian", 0.4), ("fgsm", None)]
     requests = [RunRequest(agent_id=agent, interference_id=kind, level=level, protocol_id="smoke-v1",
                            out_dir=str(tmp_path / "together"), n_seeds=2) for kind, level in cells]
     together = run_benchmarks(requests, progress=False)
+    assert compactions  # the batch of 6 members did shrink
     for (kind, level), outcome in zip(cells, together, strict=True):
         alone = run_benchmark(RunRequest(agent_id=agent, interference_id=kind, level=level, protocol_id="smoke-v1",
                                          out_dir=str(tmp_path / "alone"), n_seeds=2), progress=False)

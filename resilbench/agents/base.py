@@ -122,6 +122,16 @@ class Agent(abc.ABC):
         """
         return nullcontext()
 
+    def subset(self, members: Sequence[int]) -> Agent | None:
+        """A new agent holding only ``members`` (in that order), each exactly as it is here; ``None``: unsupported.
+
+        The harness uses it to stop computing for members that stopped learning
+        (see :func:`resilbench.harness.train.train`): member ``members[i]`` here
+        and member ``i`` of the result must act and learn identically from then
+        on (weights, optimizer state, random streams, replay, episode memory).
+        """
+        return None
+
     @abc.abstractmethod
     def observe(
         self,

@@ -225,6 +225,7 @@ class DQNAgent(Agent):
         )
         if self.config.threads:
             torch.set_num_threads(self.config.threads)
+        self._spaces = (observation_space, action_space)
         self.seeds = [int(s) for s in seeds]
         self.n_members = len(self.seeds)
         self.num_actions = int(action_space.n)
@@ -457,6 +458,24 @@ class DQNAgent(Agent):
             return None
         idx, _ = self._members(members)
         return torch.sigmoid(self.model.label_logits(self._state_tensor(states), idx)[..., -1])
+
+    def subset(self, members: Sequence[int]) -> DQNAgent:
+        """A new agent of this kind holding only ``members`` (in that order), each exactly as it is here.
+
+        Weights, target weights, Adam moments, counters, random streams, replay and
+        episode memory are copied: member ``members[i]`` here and member ``i`` there
+        act and learn bitwise alike from then on.
+        """
+        index = np.asarray(members, dtype=np.int64)
+        out = type(self)(*self._spaces, seeds=[self.seeds[k] for k in index], frame_stack=self.frame_stack,
+                         config=self.config)
+        rows = torch.as_tensor(index)
+        out.load_state_dict({
+            name: t.index_select(0, rows) if t.dim() and t.shape[0] == self.n_members else t
+            for name, t in self.state_dict().items()
+        })
+        out.replay = self.replay.subset(index)
+        return out
 
     @contextmanager
     def evaluation_streams(self, key: int) -> Iterator[None]:

@@ -26,6 +26,7 @@ member holds fewer than ``buffer_size`` transitions.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -149,6 +150,27 @@ class FrameReplay:
         self._on_add(slot)
         self._drop_stale()
 
+    def subset(self, members: np.ndarray) -> FrameReplay:
+        """A replay holding only ``members``' buffers (in that order), each exactly as it is here."""
+        members = np.asarray(members, dtype=np.int64)
+        out = copy.copy(self)
+        s = len(members)
+        out.n_members = s
+        ring = self.frames.reshape(self.n_members, self.frame_capacity, *self.frame_shape)
+        out.frames = ring[members].reshape(s * self.frame_capacity, *self.frame_shape)
+        out.frame_labels = self.frame_labels.reshape(self.n_members, -1)[members].reshape(-1)
+        out._members = np.arange(s)
+        out._ring_base = out._members * self.frame_capacity
+        out._slot_base = out._members * self.capacity
+        # ring rows are relative to each member's own ring
+        out.start_row = self.start_row[members] - self._ring_base[members, None] + out._ring_base[:, None]
+        for name in ("frames_written", "start", "actions", "rewards", "terminated", "oldest"):
+            setattr(out, name, getattr(self, name)[members].copy())
+        if self.added:
+            out._last_states = self._last_states[members].copy()
+            out._last_labels = self._last_labels[members].copy()
+        return out
+
     def _drop_stale(self) -> None:
         """Advance each member's oldest transition past those overwritten in either ring."""
         oldest = np.maximum(self.oldest, self.added - self.capacity)
@@ -223,6 +245,13 @@ class PrioritizedReplay(FrameReplay):
         self.tree = np.zeros((n_members, 2 * self.leaves), dtype=np.float64)
         #: largest p^alpha seen per member (new transitions get it)
         self.max_priority = np.ones(n_members, dtype=np.float64)
+
+    def subset(self, members: np.ndarray) -> PrioritizedReplay:
+        out = super().subset(members)
+        assert isinstance(out, PrioritizedReplay)
+        out.tree = self.tree[members].copy()
+        out.max_priority = self.max_priority[members].copy()
+        return out
 
     def _set(self, rows: np.ndarray, slots: np.ndarray, values: np.ndarray) -> None:
         """Set leaves ``(rows, slots)`` (any matching shapes) and recompute their ancestors."""

@@ -18,14 +18,39 @@ from resilbench.harness.history import History
 
 
 class AgentAttackTarget:
-    """``target(obs, env_index, first, soft_switch=False) -> Q`` for env ``k`` = member ``k``."""
+    """``target(obs, env_index, first, soft_switch=False) -> Q`` for env ``k`` = member ``k``.
+
+    :meth:`route` sends some envs to another agent: the training loop does so
+    when it moves the members still learning into a smaller agent.
+    """
 
     def __init__(self, agent: Agent, history: History) -> None:
         self.agent = agent
         self.history = history
+        self._route: tuple[Agent, np.ndarray] | None = None
+
+    def route(self, agent: Agent, where: np.ndarray) -> None:
+        """From now on, env ``k`` is member ``where[k]`` of ``agent`` where ``where[k] >= 0``."""
+        self._route = (agent, np.asarray(where, dtype=np.int64))
 
     def __call__(self, obs: Any, env_index: np.ndarray, first: np.ndarray, soft_switch: bool = False) -> Any:
-        states = self.history.peek(obs, np.asarray(env_index), np.asarray(first))
-        # one state per member: (S', 1, M, *frame) -> (S', A)
-        q = self.agent.q_values(states[:, None], None, members=list(np.asarray(env_index)), soft_switch=soft_switch)
-        return q[:, 0]
+        env_index = np.asarray(env_index)
+        states = self.history.peek(obs, env_index, np.asarray(first))[:, None]  # (k, 1, M, *frame)
+        if self._route is None:
+            return self.agent.q_values(states, None, members=list(env_index), soft_switch=soft_switch)[:, 0]
+        import torch
+
+        routed, where = self._route
+        member = where[env_index]
+        moved = member >= 0
+        if moved.all():
+            return routed.q_values(states, None, members=list(member), soft_switch=soft_switch)[:, 0]
+        parts, order = [], []
+        for mask, agent, members in ((moved, routed, member), (~moved, self.agent, env_index)):
+            rows = np.flatnonzero(mask)
+            if rows.size:
+                picked = states.index_select(0, torch.as_tensor(rows))
+                parts.append(agent.q_values(picked, None, members=list(members[rows]), soft_switch=soft_switch)[:, 0])
+                order.append(rows)
+        inverse = np.argsort(np.concatenate(order))
+        return torch.cat(parts).index_select(0, torch.as_tensor(inverse))

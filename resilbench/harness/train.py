@@ -7,7 +7,8 @@ A member stops learning when that evaluation reaches the env's target or after
 ``max_train_episodes`` episodes; its weights are frozen there (restored at the
 end), so a member's result never depends on how long the others train.
 A member whose losses or Q-values stop being finite fails with a reason and is
-never scored.
+never scored. Members that stopped are not computed any more once they are
+half of the batch (:class:`Compaction`), which changes no number.
 """
 
 from __future__ import annotations
@@ -62,8 +63,11 @@ class MemberSnapshots:
         self.agent = agent
         self.saved: dict[int, dict[str, Any]] = {}
 
-    def freeze(self, k: int) -> None:
-        self.saved[k] = {name: t[k].detach().clone() for name, t in self._member_tensors().items()}
+    def freeze(self, k: int, source: Agent | None = None, row: int | None = None) -> None:
+        """Keep member ``k``'s current state: member ``row`` of ``source`` if given (a compacted agent)."""
+        source = self.agent if source is None else source
+        row = k if row is None else row
+        self.saved[k] = {name: t[row].detach().clone() for name, t in member_tensors(source).items()}
 
     def restore(self) -> None:
         if not self.saved:
@@ -74,11 +78,70 @@ class MemberSnapshots:
                 state[name][k] = value
         self.agent.load_state_dict(state)
 
-    def _member_tensors(self) -> dict[str, Any]:
-        n = self.agent.n_members
-        return {
-            name: t for name, t in self.agent.state_dict().items() if hasattr(t, "shape") and t.dim() > 0 and t.shape[0] == n
-        }
+
+def member_tensors(agent: Agent) -> dict[str, Any]:
+    """The entries of ``agent.state_dict()`` that hold one slice per member (leading dimension ``n_members``)."""
+    n = agent.n_members
+    return {name: t for name, t in agent.state_dict().items() if hasattr(t, "shape") and t.dim() > 0 and t.shape[0] == n}
+
+
+class Compaction:
+    """The agent that computes for the members still learning.
+
+    Members that stopped are frozen (see :class:`MemberSnapshots`), so computing
+    them any further is waste, and in lockstep training the batch runs until its
+    slowest member stops. When at most half of the working agent's members are
+    still learning, they move into a smaller agent (:meth:`Agent.subset`), which
+    acts and learns for them exactly as the larger one would have; their envs
+    keep stepping in the full vector env. :attr:`full` (the agent the caller
+    evaluates) gets their current weights before each periodic evaluation and
+    every member's frozen weights at the end.
+    """
+
+    def __init__(self, agent: Agent, target: AgentAttackTarget | None) -> None:
+        n = agent.n_members
+        self.full = self.agent = agent
+        self.target = target
+        #: the full-agent index of each working member, and the working index of each member (-1: none)
+        self.rows = np.arange(n)
+        self.where = np.arange(n)
+        #: whether a member stopped since the last :meth:`shrink`
+        self.stopped_some = False
+
+    @property
+    def compacted(self) -> bool:
+        return self.agent is not self.full
+
+    def shrink(self, active: np.ndarray) -> None:
+        """Move the members still learning into a smaller agent, if they are at most half of the working ones."""
+        self.stopped_some = False
+        keep = self.rows[active[self.rows]]
+        if not 0 < len(keep) <= len(self.rows) // 2:
+            return
+        smaller = self.agent.subset(self.where[keep].tolist())
+        if smaller is None:  # the agent cannot: keep computing every member
+            return
+        self.agent, self.rows = smaller, keep
+        self.where = np.full(self.full.n_members, -1, dtype=np.int64)
+        self.where[keep] = np.arange(len(keep))
+        if self.target is not None:
+            self.target.route(smaller, self.where)
+
+    def sync(self) -> None:
+        """Copy the working members' current state into :attr:`full` (before it is evaluated)."""
+        if not self.compacted:
+            return
+        state, source = self.full.state_dict(), member_tensors(self.agent)
+        rows = torch_index(self.rows)
+        for name, value in source.items():
+            state[name][rows] = value
+        self.full.load_state_dict(state)
+
+
+def torch_index(rows: np.ndarray) -> Any:
+    import torch
+
+    return torch.as_tensor(rows, dtype=torch.int64)
 
 
 def _final_frames(obs: np.ndarray, labels: np.ndarray, info: dict[str, Any], done: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -113,17 +176,21 @@ def train(
     logs = [MemberLog() for _ in range(n)]
     space = env.single_observation_space
     history = History(n, frame_stack, space.shape, space.dtype)
+    attack_target = None
     if hasattr(env, "attach"):  # before the first reset: an attack may hit the very first frame
-        env.attach(AgentAttackTarget(agent, history))
+        attack_target = AgentAttackTarget(agent, history)
+        env.attach(attack_target)
     obs, info = env.reset(seed=seeds)
     labels = np.asarray(info["interference_label"], dtype=np.int64)
     history.start(np.arange(n), obs, labels)
     agent.begin_episode(np.ones(n, dtype=bool))
     snapshots = MemberSnapshots(agent)
+    work = Compaction(agent, attack_target)
     episode_return = np.zeros(n)
     active = np.ones(n, dtype=bool)
     last_metrics: dict[str, np.ndarray] = {}
     member_steps = np.zeros(n, dtype=np.int64)
+    actions = np.zeros(n, dtype=np.int64)  # envs of members that stopped keep stepping (their actions are ignored)
     step = 0
     stats: dict[str, Any] | None = None  # what on_step gets: it changes only when an episode ends or a member stops
 
@@ -133,35 +200,45 @@ def train(
         active[k] = False
         logs[k].stopped = True
         logs[k].failure = failure
-        logs[k].final_metrics = {name: float(v[k]) for name, v in per_member(last_metrics, n).items()}
-        snapshots.freeze(k)
+        row = int(work.where[k])
+        logs[k].final_metrics = {name: float(v[row]) for name, v in per_member(last_metrics, len(work.rows)).items()}
+        snapshots.freeze(k, work.agent, row)
+        work.stopped_some = True
 
     while active.any():
-        states, state_labels = history.frames, history.labels
-        out = agent.act(states, state_labels if uses_labels else None, explore=True)
-        obs, reward, terminated, truncated, info = env.step(out.actions)
+        rows, sub = work.rows, work.compacted
+
+        def mine(a: np.ndarray) -> np.ndarray:
+            """The working members' rows of a per-env array."""
+            return a[rows] if sub else a
+
+        states, state_labels = mine(history.frames), mine(history.labels)
+        out = work.agent.act(states, state_labels if uses_labels else None, explore=True)
+        actions[rows] = out.actions
+        obs, reward, terminated, truncated, info = env.step(actions)
         labels = np.asarray(info["interference_label"], dtype=np.int64)
         done = np.logical_or(terminated, truncated)
         any_done = bool(done.any())
         next_frames, next_labels = _final_frames(obs, labels, info, done) if any_done else (obs, labels)
         next_states, next_state_labels = history.successors(next_frames, next_labels)
-        metrics = agent.observe(states, state_labels, out.actions, reward, next_states, next_state_labels, terminated)
+        metrics = work.agent.observe(states, state_labels, out.actions, mine(reward), mine(next_states),
+                                     mine(next_state_labels), mine(terminated))
 
         history.frames, history.labels = next_states, next_state_labels
         if any_done:
             history.start(np.flatnonzero(done), obs[done], labels[done])
-            agent.begin_episode(done)
+            work.agent.begin_episode(mine(done))
         episode_return += reward
         step += 1
 
         # Bookkeeping is vectorised over members; Python loops run only over the few that change state.
         last_metrics = metrics
         if on_metrics is not None:
-            on_metrics(step, per_member(metrics, n), active.copy())
+            on_metrics(step, spread(per_member(metrics, len(rows)), rows, n), active.copy())
         if any_diverged(out.q_values, metrics):
-            problems = divergence(out.q_values, metrics, n)
-            for k in np.flatnonzero(active & (problems != "")):
-                stop(int(k), str(problems[k]))
+            problems = divergence(out.q_values, metrics, len(rows))
+            for i in np.flatnonzero(active[rows] & (problems != "")):
+                stop(int(rows[i]), str(problems[i]))
         member_steps += active
         if any_done:
             for k in np.flatnonzero(done & active):
@@ -174,16 +251,31 @@ def train(
                 stop(int(k))
 
         if step % protocol.eval_every_steps == 0 and active.any():
+            work.sync()
             record_evaluation(logs, active, member_steps, evaluate_fn(), target, stop)
         if on_step is not None:
             if stats is None or any_done:
                 stats = {"episodes": [len(log.episode_returns) for log in logs], "active": int(active.sum())}
             on_step(step, stats)
+        if work.stopped_some:
+            work.shrink(active)
 
     snapshots.restore()
     for k, log in enumerate(logs):
         log.env_steps = int(member_steps[k])
     return logs
+
+
+def spread(metrics: dict[str, np.ndarray], rows: np.ndarray, n: int) -> dict[str, np.ndarray]:
+    """Per-member arrays of the members ``rows`` as arrays over all ``n`` members (NaN elsewhere)."""
+    if len(rows) == n:
+        return metrics
+    out = {}
+    for name, values in metrics.items():
+        full = np.full(n, np.nan)
+        full[rows] = values
+        out[name] = full
+    return out
 
 
 def record_evaluation(logs: list[MemberLog], active: np.ndarray, env_steps: np.ndarray, scores: np.ndarray,
