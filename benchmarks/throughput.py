@@ -71,7 +71,7 @@ class Workload:
                     on_step(step)
 
             return train(self.agent, self.uses_labels, self.env, self.seeds, self.protocol, None, self.frame_stack,
-                         lambda: np.zeros(n), on_step=progress)
+                         lambda agent, rows: np.zeros(len(rows)), on_step=progress)
 
 
 def build_workload(agent_id: str, n_seeds: int, steps: int, *, interference: str | None = INTERFERENCE,

@@ -301,16 +301,25 @@ def _train_and_score(cells: list[Resolved], seeds: list[int], request: RunReques
     env_options = {k: parse_value(v) for k, v in request.env_options.items()}
     agent = make_agent(first.agent, env_spec, members, request.agent_options, env_options=env_options)
 
-    def vector_env(phase: str, condition: Callable[[Resolved], TestCondition], autoreset: Any) -> Any:
-        """Every cell's env for ``phase`` ("train" or "test") under its own interference, as one vector env."""
+    def vector_env(phase: str, condition: Callable[[Resolved], TestCondition], autoreset: Any,
+                   rows: Sequence[int] | None = None) -> Any:
+        """The envs of members ``rows`` (default: all) for ``phase`` ("train" or "test"), as one vector env.
+
+        Each cell's envs run under its own interference.
+        """
+        chosen = range(len(members)) if rows is None else rows
         parts = []
-        for cell in cells:
+        for c, cell in enumerate(cells):
+            cell_seeds = [members[m] for m in chosen if m // len(seeds) == c]
+            if not cell_seeds:
+                continue
             settings = cell.config["interference"][phase]
             kind = cell.train_interference if phase == "train" else cell.test_interference
-            c = condition(cell)
+            cond = condition(cell)
             parts.append(make_vector_env(
-                env_spec.id, len(seeds), interference=kind.id, level=c.level, seeds=seeds, autoreset=autoreset,
-                env_options=env_options, schedule=c.schedule, **c.options, **without_schedule(settings["options"]),
+                env_spec.id, len(cell_seeds), interference=kind.id, level=cond.level, seeds=cell_seeds,
+                autoreset=autoreset, env_options=env_options, schedule=cond.schedule, **cond.options,
+                **without_schedule(settings["options"]),
             ))
         return parts[0] if len(parts) == 1 else ConcatVectorEnv(parts)
 
@@ -318,13 +327,20 @@ def _train_and_score(cells: list[Resolved], seeds: list[int], request: RunReques
         return TestCondition(name="train-eval", schedule=protocol.train_schedule, level=cell.level)
 
     train_env = vector_env("train", train_condition, gym.vector.AutoresetMode.SAME_STEP)
-    eval_env = vector_env("train", train_condition, gym.vector.AutoresetMode.DISABLED)
+    eval_envs: dict[tuple[int, ...], Any] = {}  # by the members they hold: these change only when training compacts
 
-    def periodic_evaluation() -> np.ndarray:
-        memory = agent.episode_memory()  # evaluation plays its own episodes; training's resume afterwards
-        traces = evaluate(agent, eval_env, members, "train-eval", protocol.eval_episodes_during_training,
-                          env_spec.frame_stack, protocol.eval_seed_base)
-        agent.restore_episode_memory(memory)
+    def periodic_evaluation(learner: Any, rows: np.ndarray) -> np.ndarray:
+        """Mean return of ``learner``'s members (members ``rows`` of the run) under the training interference."""
+        key = tuple(int(r) for r in rows)
+        if key not in eval_envs:
+            for env in eval_envs.values():
+                env.close()
+            eval_envs.clear()
+            eval_envs[key] = vector_env("train", train_condition, gym.vector.AutoresetMode.DISABLED, key)
+        memory = learner.episode_memory()  # evaluation plays its own episodes; training's resume afterwards
+        traces = evaluate(learner, eval_envs[key], [members[r] for r in key], "train-eval",
+                          protocol.eval_episodes_during_training, env_spec.frame_stack, protocol.eval_seed_base)
+        learner.restore_episode_memory(memory)
         return np.array([np.mean([t.total_return for t in member]) for member in traces])
 
     on_metrics = None
@@ -339,7 +355,8 @@ def _train_and_score(cells: list[Resolved], seeds: list[int], request: RunReques
         logs = train(agent, first.agent.uses_labels, train_env, members, protocol, env_spec.target,
                      env_spec.frame_stack, periodic_evaluation, on_step=bar.update, on_metrics=on_metrics)
     train_env.close()
-    eval_env.close()
+    for env in eval_envs.values():
+        env.close()
 
     evaluations: dict[str, list[dict[str, Any]]] = {}
     with Progress(show, total_episodes=len(protocol.test_conditions), label="evaluate") as bar:

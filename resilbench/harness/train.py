@@ -93,9 +93,8 @@ class Compaction:
     slowest member stops. When at most half of the working agent's members are
     still learning, they move into a smaller agent (:meth:`Agent.subset`), which
     acts and learns for them exactly as the larger one would have; their envs
-    keep stepping in the full vector env. :attr:`full` (the agent the caller
-    evaluates) gets their current weights before each periodic evaluation and
-    every member's frozen weights at the end.
+    keep stepping in the full vector env. Periodic evaluations evaluate the
+    working agent; :attr:`full` gets every member's frozen weights at the end.
     """
 
     def __init__(self, agent: Agent, target: AgentAttackTarget | None) -> None:
@@ -127,23 +126,6 @@ class Compaction:
         if self.target is not None:
             self.target.route(smaller, self.where)
 
-    def sync(self) -> None:
-        """Copy the working members' current state into :attr:`full` (before it is evaluated)."""
-        if not self.compacted:
-            return
-        state, source = self.full.state_dict(), member_tensors(self.agent)
-        rows = torch_index(self.rows)
-        for name, value in source.items():
-            state[name][rows] = value
-        self.full.load_state_dict(state)
-
-
-def torch_index(rows: np.ndarray) -> Any:
-    import torch
-
-    return torch.as_tensor(rows, dtype=torch.int64)
-
-
 def _final_frames(obs: np.ndarray, labels: np.ndarray, info: dict[str, Any], done: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The true successor frames: for envs that just ended, the final frame, not the reset one."""
     next_frames, next_labels = obs.copy(), labels.copy()
@@ -162,14 +144,17 @@ def train(
     protocol: Protocol,
     target: float | None,
     frame_stack: int,
-    evaluate_fn: Callable[[], np.ndarray],
+    evaluate_fn: Callable[[Agent, np.ndarray], np.ndarray],
     on_step: Callable[[int, dict[str, Any]], None] | None = None,
     on_metrics: Callable[[int, dict[str, np.ndarray], np.ndarray], None] | None = None,
 ) -> list[MemberLog]:
     """Train ``agent``'s members on vector env ``env`` (one sub-env per member, same-step autoreset).
 
-    ``evaluate_fn()`` returns each member's mean evaluation return under the
-    training interference; it is called every ``protocol.eval_every_steps``.
+    ``evaluate_fn(agent, rows)`` returns the mean evaluation return under the
+    training interference of each member of ``agent``, whose member ``i`` is
+    member ``rows[i]`` of the agent passed in (a smaller agent once members
+    stopped, see :class:`Compaction`); it is called every
+    ``protocol.eval_every_steps``.
     ``on_metrics(step, metrics, active)`` receives every step's training scalars (for the recorder).
     """
     n = agent.n_members
@@ -251,8 +236,9 @@ def train(
                 stop(int(k))
 
         if step % protocol.eval_every_steps == 0 and active.any():
-            work.sync()
-            record_evaluation(logs, active, member_steps, evaluate_fn(), target, stop)
+            scores = np.full(n, np.nan)
+            scores[rows] = evaluate_fn(work.agent, rows)
+            record_evaluation(logs, active, member_steps, scores, target, stop)
         if on_step is not None:
             if stats is None or any_done:
                 stats = {"episodes": [len(log.episode_returns) for log in logs], "active": int(active.sum())}
