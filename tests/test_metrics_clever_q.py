@@ -2,16 +2,28 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 import math
+import warnings
 
 import numpy as np
 import pytest
 import torch
-from scipy import stats
+from scipy import optimize, stats
 
 from resilbench.errors import ConfigError
-from resilbench.metrics.clever_q import clever_q, reverse_weibull_location, sample_ball
+from resilbench.metrics.clever_q import (
+    EndPoint,
+    clever_q,
+    clever_q_batched,
+    reverse_weibull_location,
+    reverse_weibull_locations,
+    sample_ball,
+)
+
+#: the module (``resilbench.metrics.clever_q`` is the function once the package is imported)
+cq = importlib.import_module("resilbench.metrics.clever_q")
 
 DUAL = {2: 2, "inf": 1, 1: math.inf}
 
@@ -187,9 +199,186 @@ def test_weibull_special_cases():
     [((1.0, 0.5, 1.0), "below-max"), ((2.0, float("nan"), 1.0), "below-max"), ((5e6, 4e4, 4e4), "unbounded")],
 )
 def test_untrustworthy_fits_fall_back_to_the_observed_maximum(monkeypatch, fitted, status):
-    monkeypatch.setattr(stats.weibull_max, "fit", lambda *args, **kwargs: fitted)
+    monkeypatch.setattr(cq, "_fit_reverse_weibull", lambda data, start: np.tile(fitted, (len(data), 1)))
     maxima = np.array([0.7, 0.9, 1.0, 0.8])
     assert reverse_weibull_location(maxima)[::2] == (1.0, status)
+    together = reverse_weibull_locations(np.stack([maxima, 2 * maxima]))
+    assert [end[::2] for end in together] == [(1.0, status), (2.0, status)]
+
+
+def _scipy_fit(z: np.ndarray, flags: set[int] | None = None) -> tuple[float, float, float]:
+    """The fit exactly as reverse_weibull_location made it before it was vectorised.
+
+    ``flags`` collects scipy's fmin warnflags (0: converged, 1: evaluation budget spent).
+    """
+
+    def recording_fmin(func, x0, args=(), disp=0):
+        xopt, *_, warnflag = optimize.fmin(func, x0, args, disp=0, full_output=True)
+        if flags is not None:
+            flags.add(warnflag)
+        return xopt
+
+    spread = 1.0 - float(z.min())
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return stats.weibull_max.fit(z, 1.0, loc=1.0 + 0.01 * spread, scale=spread, optimizer=recording_fmin)
+
+
+def realistic_maxima(monkeypatch) -> np.ndarray:
+    """Sets of 50 batch maxima: gradient norms of a ReLU MLP and a CartPole DQN (l2 and l_inf), and synthetic sets."""
+    from resilbench.agents.factory import make_agent
+
+    captured = []
+    real = cq.reverse_weibull_locations
+
+    def capture(m):
+        captured.append(np.array(m))
+        return real(m)
+
+    monkeypatch.setattr(cq, "reverse_weibull_locations", capture)
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(
+        torch.nn.Linear(16, 64), torch.nn.ReLU(), torch.nn.Linear(64, 64), torch.nn.ReLU(), torch.nn.Linear(64, 2)
+    ).eval()
+    states = torch.randn(12, 16, generator=torch.Generator().manual_seed(0))
+    agent = make_agent("dqn", "cartpole-v0", [0])
+    frames = np.random.default_rng(1).normal(0.0, 0.5, (8, 4, 4)).astype(np.float32)
+    for norm in (2, "inf"):
+        clever_q(net, states, norm, n_batches=50, batch_size=64, radius=1.0)
+        clever_q(lambda x: agent.q_values(x[None], None, members=[0])[0], frames, norm, n_batches=50, batch_size=64)
+    rng = np.random.default_rng(0)
+    synthetic = [
+        *(stats.weibull_max(c=rng.uniform(0.5, 8), loc=2.0, scale=rng.uniform(0.05, 2)).rvs(50, random_state=rng)
+          for _ in range(20)),
+        *(rng.standard_normal((50, 64)).max(axis=1) + 5 for _ in range(20)),  # Gumbel domain: the fit runs away
+        *(rng.random((50, 64)).max(axis=1) for _ in range(10)),  # uniform maxima: shape 1
+        *(rng.choice(rng.random(3) + 1, 50) for _ in range(10)),  # a few distinct values, as ReLU nets give
+    ]
+    return np.concatenate([*captured, np.array(synthetic)])
+
+
+def test_vectorised_fit_is_scipys_fit_bit_for_bit(monkeypatch):
+    maxima = realistic_maxima(monkeypatch)
+    z = maxima / maxima.max(axis=1, keepdims=True)
+    spread = 1.0 - z.min(axis=1)
+    start = np.stack([np.ones(len(z)), 1.0 + 0.01 * spread, spread], axis=1)
+    ours = cq._fit_reverse_weibull(z, start)
+    flags: set[int] = set()
+    reference = np.array([_scipy_fit(row, flags) for row in z])
+    np.testing.assert_array_equal(ours, reference)
+    # the sets reach both ends of scipy's Nelder-Mead: converged fits and fits stopped by its evaluation budget
+    assert {0, 1} <= flags
+    # and the guards see both fits and runaway (Gumbel) fits
+    statuses = {end.status for end in reverse_weibull_locations(maxima)}
+    assert {"fit", "unbounded"} <= statuses
+
+
+def test_locations_of_many_sets_are_those_of_each_set(monkeypatch):
+    maxima = realistic_maxima(monkeypatch)[::3]
+    rows = np.concatenate([maxima, np.zeros((1, 50)), np.full((1, 50), 0.5)])
+    together = reverse_weibull_locations(rows)
+    for row, end in zip(rows, together, strict=True):
+        alone = reverse_weibull_location(row)
+        assert end[::2] == alone[::2]
+        assert end.shape == alone.shape or (math.isnan(end.shape) and math.isnan(alone.shape))
+    assert together[-2][::2] == (0.0, "zero") and together[-1][::2] == (0.5, "constant")
+    assert isinstance(together[0], EndPoint)
+
+
+@pytest.mark.parametrize("n", [1, 7, 8, 50, 128, 129, 300])
+def test_sums_of_kept_values_round_as_numpy(n):
+    rng = np.random.default_rng(n)
+    values = rng.standard_normal((400, n)) * 10.0 ** rng.uniform(-8, 8, (400, 1))
+    keep = rng.random((400, n)) < rng.uniform(0, 1, (400, 1))
+    expected = np.array([np.sum(v[k]) for v, k in zip(values, keep, strict=True)])
+    np.testing.assert_array_equal(cq._sums_of_kept(values, keep), expected)
+
+
+def _restore_streams(agent, saved) -> None:
+    for name, stream in getattr(agent, "streams", {}).items():
+        stream.counter = saved[name].copy()
+
+
+@pytest.mark.parametrize(("agent_id", "chunk_points"), [("dqn", 5 * 8 * 3), ("ciq", 5 * 8 * 3), ("ciq", 16)])
+def test_scoring_members_together_gives_each_what_it_gets_alone(agent_id, chunk_points):
+    # CIQ samples its labels per evaluated row from each member's stream: the streams must end where they would
+    from resilbench.agents.factory import make_agent
+
+    agent = make_agent(agent_id, "cartpole-v0", [3, 4, 5])
+    states = np.random.default_rng(0).normal(0.0, 0.5, (6, 4, 4)).astype(np.float32)
+    kwargs = {"n_batches": 6, "batch_size": 8, "radius": 1.0, "seed": 2}
+    saved = {name: s.counter.copy() for name, s in getattr(agent, "streams", {}).items()}
+    alone = []
+    for norm in ("2", "inf"):
+        for k in range(3):
+            alone.append(clever_q(lambda x, k=k: agent.q_values(x[None], None, members=[k])[0], states, norm, **kwargs))
+    after_alone = {name: s.counter.copy() for name, s in getattr(agent, "streams", {}).items()}
+    _restore_streams(agent, saved)
+    together = []  # chunk_points 120: passes that split a state's batches; 16: two members per pass
+    for norm in ("2", "inf"):
+        together += clever_q_batched(lambda y, m: agent.q_values(y, None, members=m), states, norm, n_models=3,
+                                     chunk_points=chunk_points, **kwargs)
+    for a, b in zip(alone, together, strict=True):
+        np.testing.assert_array_equal(a.scores, b.scores)
+        np.testing.assert_array_equal(a.lipschitz, b.lipschitz)
+        np.testing.assert_array_equal(a.margins, b.margins)
+        assert a.fit_status == b.fit_status and a.mean == b.mean and a.to_dict() == b.to_dict()
+    assert len({float(r.mean.value) for r in together}) > 1  # the members differ, so mixing them up would show
+    for name, s in getattr(agent, "streams", {}).items():
+        np.testing.assert_array_equal(s.counter, after_alone[name])
+
+
+def test_pixel_members_together_give_each_what_it_gets_alone():
+    # CIQ's per-frame convolutions round differently with more members or rows per pass: with the default chunks a
+    # pixel pass holds one model, and the clean-state pass runs per model, so each member still gets its own result
+    from resilbench.agents.factory import make_agent
+
+    agent = make_agent("ciq", "pixel-cartpole-v0", [0, 1])
+    states = np.random.default_rng(0).integers(0, 256, (3, 4, *agent.frame_shape)).astype(np.float32)
+    kwargs = {"n_batches": 3, "batch_size": 4, "radius": 0.05, "seed": 0, "scale": 255.0}
+    saved = {name: s.counter.copy() for name, s in agent.streams.items()}
+    alone = [clever_q(lambda x, k=k: agent.q_values(x[None], None, members=[k])[0], states, "inf", **kwargs)
+             for k in range(2)]
+    _restore_streams(agent, saved)
+    together = clever_q_batched(lambda y, m: agent.q_values(y, None, members=m), states, "inf", n_models=2, **kwargs)
+    for a, b in zip(alone, together, strict=True):
+        np.testing.assert_array_equal(a.margins, b.margins)
+        np.testing.assert_array_equal(a.lipschitz, b.lipschitz)
+        np.testing.assert_array_equal(a.scores, b.scores)
+
+
+def test_models_that_tie_on_different_states_evaluate_what_they_would_alone():
+    # model 1 has no bias, so at the zero state its actions tie and that state is skipped for it, but not for model 0
+    gen = torch.Generator().manual_seed(5)
+    weight, bias = torch.randn(2, 3, 4, generator=gen), torch.tensor([[0.5, 0.0, -0.5], [0.0, 0.0, 0.0]])
+    curvature = torch.tensor([[0.3, -0.2, 0.1], [0.2, 0.4, -0.3]])
+    rows_seen: list[tuple[int, int]] = []
+
+    def q_fn(y, models):
+        idx = torch.as_tensor(models)
+        if y.requires_grad:
+            rows_seen.extend((m, y.shape[1]) for m in models)
+        linear = torch.einsum("snd,sad->sna", y, weight[idx]) + bias[idx][:, None]
+        return linear + curvature[idx][:, None] * (y**2).sum(-1, keepdim=True)
+
+    states = torch.cat([torch.zeros(1, 4), torch.randn(4, 4, generator=gen)])
+    kwargs = {"n_batches": 5, "batch_size": 16, "radius": 0.5, "seed": 1}
+    together = clever_q_batched(q_fn, states, "inf", n_models=2, **kwargs)
+    seen_together = sorted(rows_seen)
+    rows_seen.clear()
+    alone = [clever_q(lambda x, k=k: q_fn(x[None], [k])[0], states, "inf", **kwargs) for k in range(2)]
+    assert sorted(rows_seen) == seen_together  # each model evaluated exactly the points it evaluates alone
+    assert together[1].scores[0] == 0.0 and together[0].scores[0] > 0.0
+    for a, b in zip(alone, together, strict=True):  # einsum is not the agents' layers: allow for its rounding
+        np.testing.assert_allclose(a.scores, b.scores, rtol=1e-6)
+        assert a.fit_status == b.fit_status
+
+
+def test_batched_q_fn_with_wrong_output_shape_is_reported():
+    with pytest.raises(ConfigError, match="S' models"):
+        clever_q_batched(lambda y, m: y.sum(-1), np.zeros((2, 3)), 2, n_models=2, n_batches=3, batch_size=2)
+    with pytest.raises(ConfigError, match="n_models"):
+        clever_q_batched(lambda y, m: y, np.zeros((2, 3)), 2, n_models=0)
 
 
 def test_result_records_parameters_and_serialises():

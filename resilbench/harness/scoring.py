@@ -86,23 +86,29 @@ def recorded_states(env_spec: EnvSpec, protocol: Protocol) -> np.ndarray:
 
 
 def clever_q_per_member(agent: Agent, env_spec: EnvSpec, protocol: Protocol) -> list[dict[str, Any]]:
-    """CLEVER-Q of every member on the recorded clean states, for each of the protocol's norms."""
-    from resilbench.metrics import clever_q
+    """CLEVER-Q of every member on the recorded clean states, for each of the protocol's norms.
+
+    All members are scored together (:func:`resilbench.metrics.clever_q.clever_q_batched`:
+    one batched gradient pass, all Weibull fits of a norm at once); each member's
+    numbers are those of scoring it alone.
+    """
+    from resilbench.metrics.clever_q import clever_q_batched
 
     settings = protocol.clever_q
     states = recorded_states(env_spec, protocol)
     digest = hashlib.sha256(states.tobytes()).hexdigest()[:16]
     # Pixel states: the radius is a fraction of the full intensity range; vector states: the state's own units.
     scale = 255.0 if env_spec.observation == "pixels" else None
-    out: list[dict[str, Any]] = []
-    for k in range(agent.n_members):
-        def q_fn(x: Any, member: int = k) -> Any:
-            return agent.q_values(x[None], None, members=[member])[0]
 
-        per_norm = {}
-        for norm in settings.norms:
-            result = clever_q(q_fn, states, norm=norm, n_batches=settings.n_batches, batch_size=settings.batch_size,
-                              radius=settings.radius, seed=settings.seed, scale=scale)
+    def q_fn(x: Any, members: list[int]) -> Any:
+        return agent.q_values(x, None, members=members)
+
+    out: list[dict[str, Any]] = [{} for _ in range(agent.n_members)]
+    for norm in settings.norms:
+        results = clever_q_batched(q_fn, states, norm=norm, n_models=agent.n_members, n_batches=settings.n_batches,
+                                   batch_size=settings.batch_size, radius=settings.radius, seed=settings.seed,
+                                   scale=scale)
+        for per_norm, result in zip(out, results, strict=True):
             mean = result.mean
             params = result.to_dict()["params"] | {"n_states": int(len(states)), "states_sha256": digest,
                                                    "fit_status": dict(result.fit_status)}
@@ -112,7 +118,6 @@ def clever_q_per_member(agent: Agent, env_spec: EnvSpec, protocol: Protocol) -> 
                 "scores": [finite_or_none(s) for s in result.scores],
                 "params": params,
             }
-        out.append(per_norm)
     return out
 
 
