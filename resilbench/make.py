@@ -93,9 +93,15 @@ AUTORESET = {"same-step": "SAME_STEP", "next-step": "NEXT_STEP", "disabled": "DI
 
 
 def _native_vector_env(spec: EnvSpec, n: int, mode: Any, kwargs: Mapping[str, Any]) -> Any | None:
-    """The spec's native vector env, or None when it has none or it does not support these kwargs."""
+    """The spec's native vector env, or None when it has none, it does not support these kwargs, or ``n == 1``.
+
+    A native vector env pays numpy's per-call overhead once per step for all its
+    sub-envs; with a single sub-env Gymnasium's ``SyncVectorEnv`` is cheaper
+    (CartPole: 16 against 28 us per step on the 2-core development machine),
+    and the two give the same numbers.
+    """
     factory = spec.load_vector()
-    if factory is None:
+    if factory is None or n == 1:
         return None
     try:
         return factory(n, mode, **kwargs)
@@ -122,8 +128,8 @@ def make_vector_env(
     ``"same-step"`` (the default, the mode the harness trains with),
     ``"next-step"``, ``"disabled"`` or a ``gymnasium.vector.AutoresetMode``.
     ``vectorization`` is ``"auto"`` (the default: the spec's native vector
-    env, ``EnvSpec.vector_entry_point``, when it has one and supports
-    ``env_options``, else ``"sync"``), ``"sync"`` (Gymnasium's
+    env, ``EnvSpec.vector_entry_point``, when it has one, supports
+    ``env_options`` and ``n > 1``, else ``"sync"``), ``"sync"`` (Gymnasium's
     ``SyncVectorEnv``, fastest for small envs without a native one) or
     ``"async"`` (one process per sub-env). A native vector env gives exactly
     what ``"sync"`` gives. Calibration always rolls out a single env.
