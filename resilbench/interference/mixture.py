@@ -77,9 +77,13 @@ class Mixture(Interference):
     def needs_calibration(self, space: FrameSpace) -> bool:
         return any(c.needs_calibration(space) for c in self.components)
 
+    def pick(self, u: np.ndarray) -> np.ndarray:
+        """The 0-based component index for each uniform draw in ``u`` (in [0, 1)), by the weights."""
+        return np.searchsorted(self._cdf, u, side="right")
+
     def draw(self, rng: np.random.Generator) -> int:
-        """A 0-based component index drawn from the weights."""
-        return int(np.searchsorted(self._cdf, rng.random(), side="right"))
+        """A 0-based component index drawn from the weights with one ``rng.random()``."""
+        return int(self.pick(np.array([rng.random()]))[0])
 
     def corrupt(self, batch: Batch) -> np.ndarray:
         raise TypeError("the engine applies a mixture's components one by one; a Mixture never corrupts frames itself")

@@ -1,10 +1,15 @@
 """The corruption engine: Eq. 1 applied to batches of frames from ``n`` envs.
 
 Every wrapper (single env, vector env, multi-agent) is a thin layer over one
-:class:`InterferenceProcess`. Per env it keeps the schedule's run, the seeded
-generators and the last observed frame; per call it draws ``i_t`` for each
-frame, groups the interfered frames by type and corrupts each group with one
-batched call, so a gradient attack on 64 sub-envs is one call per step.
+:class:`InterferenceProcess`. Per env it keeps the schedule's place in the
+episode, the seeded generators and the last observed frame; per call it draws
+``i_t`` for all frames at once, groups the interfered frames by type and
+corrupts each group with one batched call, so a gradient attack on 64 sub-envs
+is one call per step. A call in which no frame is interfered (most of them)
+only copies the frames. :meth:`InterferenceProcess.corrupt` reads top to
+bottom: split the frames into those that continue an episode and those that
+start one, start the new episodes and draw every frame's label, corrupt the
+interfered frames type by type, remember what each env showed.
 
 Seeding and episodes
 --------------------
@@ -22,13 +27,27 @@ distribution, the cosine wave from its phase 0).
 Seeding an env (``reset(seed=s)`` or :meth:`InterferenceProcess.reseed`)
 sets its base seed to ``s`` and its episode count to 0 at its next episode
 start. Without a seed the episode count goes up by one.
+
+Drawing labels
+--------------
+A schedule reads one ``random()`` per frame from its episode's schedule
+generator, and a mixture one per frame (interfered or not) from its type
+generator. When an episode starts, the engine draws a block of ``BLOCK``
+uniforms from each such generator (:class:`Uniforms`; ``Generator.random(n)``
+gives the same doubles as ``n`` calls of ``random()``) and then, per call,
+gathers every frame's next uniform at once and turns them into labels with
+:meth:`Schedule.labels <resilbench.interference.schedules.Schedule.labels>`
+and components with :meth:`Mixture.pick`; a used-up block is refilled from the
+same generator. The labels are therefore exactly those of one ``random()``
+per frame.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, overload
 
 import numpy as np
 
@@ -40,6 +59,10 @@ from resilbench.interference.schedules import Schedule
 
 #: spawn-key prefix of the interference streams (see module docs)
 STREAM_KEY = 0x1E7F
+#: the pool size (in uint32 words) of numpy's SeedSequence
+POOL_SIZE = 4
+#: uniforms drawn at a time from an episode's schedule or type generator (see module docs)
+BLOCK = 256
 
 SeedLike = int | Sequence[int]
 
@@ -65,21 +88,27 @@ def fresh_seed() -> int:
 class EpisodeStreams:
     """The three generators of one episode (schedule, mixture type, noise; see module docs).
 
-    Generators are made on first use: most episodes of most types never
-    touch the type or noise stream, and making one costs ~10 us.
+    Generator ``i`` is seeded with child ``i`` of ``SeedSequence(base,
+    spawn_key=(STREAM_KEY, episode))``, that is ``SeedSequence(base,
+    spawn_key=(STREAM_KEY, episode, i))``. That sequence mixes the uint32 words
+    of ``base``, padded with zeros to its pool size, then those of the key;
+    given those words directly it yields the same generator in half the time (a
+    test checks that they agree). Generators are made on first use: most
+    episodes of most types never touch the type or noise stream, and making one
+    costs ~7 us, more than corrupting a frame.
     """
 
-    __slots__ = ("_rngs", "_seqs")
+    __slots__ = ("_rngs", "_words")
 
     def __init__(self, base: int | tuple[int, ...], episode: int) -> None:
-        entropy = list(base) if isinstance(base, tuple) else base
-        self._seqs = np.random.SeedSequence(entropy, spawn_key=(STREAM_KEY, episode)).spawn(3)
+        self._words = [*_padded_words(base), *_KEY_WORDS, *_words(episode)]
         self._rngs: list[np.random.Generator | None] = [None, None, None]
 
     def _get(self, i: int) -> np.random.Generator:
         rng = self._rngs[i]
         if rng is None:
-            rng = self._rngs[i] = np.random.Generator(np.random.PCG64(self._seqs[i]))
+            seq = np.random.SeedSequence(np.array([*self._words, i], dtype=np.uint32))
+            rng = self._rngs[i] = np.random.Generator(np.random.PCG64(seq))
         return rng
 
     @property
@@ -93,6 +122,92 @@ class EpisodeStreams:
     @property
     def noise(self) -> np.random.Generator:
         return self._get(2)
+
+
+@functools.lru_cache(maxsize=4096)
+def _padded_words(base: int | tuple[Any, ...]) -> tuple[int, ...]:
+    """``base`` as the uint32 words ``SeedSequence`` mixes, padded with zeros to its pool size."""
+    words = _words(base)
+    return (*words, *[0] * (POOL_SIZE - len(words)))
+
+
+def _words(entropy: int | Sequence[Any]) -> list[int]:
+    """``entropy`` as ``SeedSequence``'s uint32 words: each int's 32-bit words, least significant first."""
+    if isinstance(entropy, (int, np.integer)):
+        value, words = int(entropy), [int(entropy) & 0xFFFFFFFF]
+        while value > 0xFFFFFFFF:
+            value >>= 32
+            words.append(value & 0xFFFFFFFF)
+        return words
+    return [w for item in entropy for w in _words(item)]
+
+
+_KEY_WORDS = tuple(_words(STREAM_KEY))
+
+
+class Uniforms:
+    """Each env's uniform draws in its current episode, drawn a block at a time.
+
+    Frame ``t`` of an episode reads ``values[j, t % block]``; when a block is
+    used up the next one comes from the same generator. ``Generator.random(n)``
+    yields the same doubles as ``n`` successive ``random()`` calls, so every
+    frame gets exactly the draw that one ``rng.random()`` per frame would give,
+    and one gather serves all envs of a call.
+    """
+
+    def __init__(self, n_envs: int, block: int = BLOCK) -> None:
+        self.block = block
+        self.values = np.zeros((n_envs, block))
+        self.rngs: list[np.random.Generator | None] = [None] * n_envs
+
+    def start(self, j: int, rng: np.random.Generator) -> None:
+        """Env ``j`` starts an episode whose generator is ``rng``."""
+        self.rngs[j] = rng
+        self.values[j] = rng.random(self.block)
+
+    def take(self, envs: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """The draws of frame ``t[i]`` of each env ``envs[i]`` (distinct envs, each at its next frame)."""
+        column = t % self.block
+        u = self.values[envs, column]
+        used_up = column == self.block - 1
+        if np.count_nonzero(used_up):
+            for j in envs[used_up].tolist():
+                self.values[j] = self.rngs[j].random(self.block)  # type: ignore[union-attr]
+        return u
+
+
+class NoiseGenerators(Sequence[np.random.Generator]):
+    """``Batch.rngs``: each frame's noise generator, made only when a type reads it.
+
+    Black-out, white-out, frozen frames and FGSM never do. A frame that
+    continues an episode takes its generator from the streams as they were at
+    the start of the call (``before``), a reset frame from those of the
+    episode it starts (``after``).
+    """
+
+    def __init__(
+        self,
+        envs: np.ndarray,
+        first: np.ndarray,
+        before: list[EpisodeStreams | None],
+        after: list[EpisodeStreams | None],
+    ) -> None:
+        self._envs, self._first, self._before, self._after = envs.tolist(), first.tolist(), before, after
+
+    def __len__(self) -> int:
+        return len(self._envs)
+
+    @overload
+    def __getitem__(self, i: int) -> np.random.Generator: ...
+
+    @overload
+    def __getitem__(self, i: slice) -> list[np.random.Generator]: ...
+
+    def __getitem__(self, i: int | slice) -> np.random.Generator | list[np.random.Generator]:
+        if isinstance(i, slice):
+            return [self[r] for r in range(len(self))[i]]
+        streams = (self._after if self._first[i] else self._before)[self._envs[i]]
+        return streams.noise  # type: ignore[union-attr]
 
 
 @dataclass
@@ -109,17 +224,38 @@ class Corruption:
         return self.labels > 0
 
     def info(self, i: int) -> dict[str, Any]:
-        """The info keys of frame ``i`` (plain Python scalars, so vector envs batch them as arrays)."""
+        """The info keys of frame ``i`` (plain Python scalars, so vector envs batch them as arrays).
+
+        ``clean_obs`` is a view of ``clean``, which the engine made for this result alone.
+        """
         return {
             "interfered": bool(self.labels[i] > 0),
             "interference_type": self.types[i],
             "interference_label": int(self.labels[i]),
-            "clean_obs": self.clean[i].copy(),
+            "clean_obs": self.clean[i],
         }
 
 
+#: the rows of a call's frames that continue an episode and those that start one (None: none starts one)
+Rows = tuple[np.ndarray, np.ndarray] | None
+
+
+@dataclass
+class Draws:
+    """What :meth:`InterferenceProcess._choose` drew for the ``k`` frames of one call."""
+
+    interfered: np.ndarray | None  # (k,) bool: the schedule's label (None: no interference type at all)
+    component: np.ndarray | None  # (k,) int64: the mixture's 0-based component (None: not a mixture)
+    before: list[EpisodeStreams | None]  # each env's streams at the start of the call
+
+    def frames_of(self, c: int) -> np.ndarray:
+        """The rows whose label is 1 and whose component is ``c``."""
+        chosen = self.interfered if self.component is None else self.interfered & (self.component == c)
+        return chosen.nonzero()[0]  # type: ignore[union-attr]
+
+
 class InterferenceProcess:
-    """Eq. 1 over ``n_envs`` envs; see the module docs for seeding.
+    """Eq. 1 over ``n_envs`` envs; see the module docs for seeding and drawing.
 
     ``interference=None`` leaves every frame clean but still reports the info
     keys, so code that reads them works on clean runs too.
@@ -158,11 +294,17 @@ class InterferenceProcess:
         self._base = [fresh_seed() if s is None else check_seed(s) for s in seeds]
         self._episode = np.full(n_envs, -1, dtype=np.int64)
         self._pending: list[int | tuple[int, ...] | None] = [None] * n_envs
-        self._runs: list[Any] = [None] * n_envs
         self._streams: list[EpisodeStreams | None] = [None] * n_envs
-        self._prev = np.zeros((n_envs, *space.shape), dtype=np.float64)
-        self._has_prev = np.zeros(n_envs, dtype=bool)
         self._started = np.zeros(n_envs, dtype=bool)
+        self._all_started = False
+        # Where each env stands in its episode: frames drawn so far, and the last label drawn (-1: none yet).
+        self._t = np.zeros(n_envs, dtype=np.int64)
+        self._last_drawn = np.full(n_envs, -1, dtype=np.int64)
+        draws = bool(self.components) and schedule is not None and schedule.draws
+        self._schedule_draws = Uniforms(n_envs) if draws else None
+        self._type_draws = Uniforms(n_envs) if self.mixture is not None else None
+        self._prev = np.zeros((n_envs, *space.shape), dtype=np.float64)  # the frame each env showed last
+        self._slot = np.zeros(n_envs, dtype=np.int64)  # scratch for the duplicate check of _rows
         self._target: BoundTarget | None = None
         self._device: Any = None
         self._records: list[list[list[int]]] | None = [[] for _ in range(n_envs)] if record else None
@@ -195,6 +337,111 @@ class InterferenceProcess:
 
     # --- the engine ----------------------------------------------------------------------
 
+    def corrupt(self, frames: Any, env_index: Any, first: Any) -> Corruption:
+        """Apply Eq. 1 to ``k`` frames; ``env_index[i]`` is frame ``i``'s env, ``first[i]`` marks a reset frame.
+
+        Each env appears at most once, except that it may appear twice: the
+        last frame of its ending episode (``first=False``) and the reset frame
+        of its next one (``first=True``). Frames that continue an episode are
+        drawn before the new episodes start, so the ending frame is the old
+        episode's wherever it is listed.
+        """
+        frames = np.asarray(frames)
+        env_index = np.asarray(env_index, dtype=np.int64)
+        k = len(env_index)
+        if frames.shape != (k, *self.space.shape):
+            raise ResilbenchError(f"expected frames of shape {(k, *self.space.shape)}, got {frames.shape}")
+        first = np.asarray(first, dtype=bool)
+        if not self._all_started:  # an env that has not started an episode yet starts one now
+            first = first | ~self._started[env_index]
+        obs = frames.copy()
+        labels = np.zeros(k, dtype=np.int64)
+        types = np.empty(k, dtype=object)  # None everywhere
+        if k == 0:
+            return Corruption(obs=obs, clean=frames.copy(), labels=labels, types=types)
+
+        rows = self._rows(env_index, first)
+        draws = self._choose(env_index, rows)
+        # Most calls interfere with no frame; np.count_nonzero is the cheapest test of a small bool array.
+        if draws.interfered is not None and np.count_nonzero(draws.interfered):
+            for c, interference in enumerate(self.components):
+                idx = draws.frames_of(c)
+                if idx.size == 0:
+                    continue
+                batch = self._batch(idx, frames, env_index, first, draws.before)
+                if type(interference).applicable is not Interference.applicable:  # the default accepts every frame
+                    ok = interference.applicable(batch)
+                    if not ok.all():
+                        idx = idx[ok]
+                        if idx.size == 0:
+                            continue
+                        batch = self._batch(idx, frames, env_index, first, draws.before)
+                obs[idx] = self.space.finish(interference.corrupt(batch))
+                labels[idx] = c + 1
+                types[idx] = interference.type_id
+
+        # Each env's last frame in the call (its reset frame, if it has two) is what it shows next.
+        if rows is None:
+            self._prev[env_index] = obs
+        else:
+            for part in rows:
+                self._prev[env_index[part]] = obs[part]
+        if self._records is not None:
+            self._record(env_index, first, labels)
+        return Corruption(obs=obs, clean=frames.copy(), labels=labels, types=types)
+
+    def _rows(self, env_index: np.ndarray, first: np.ndarray) -> Rows:
+        """The rows that continue an episode and those that start one (None: no row starts one)."""
+        if not np.count_nonzero(first):
+            self._check_distinct(env_index)
+            return None
+        continuing, starting = (~first).nonzero()[0], first.nonzero()[0]
+        self._check_distinct(env_index[continuing])
+        self._check_distinct(env_index[starting])
+        return continuing, starting
+
+    def _check_distinct(self, envs: np.ndarray) -> None:
+        if len(envs) > 1:
+            # Write each frame's position at its env: a repeated env keeps only its last position.
+            position = np.arange(len(envs))
+            self._slot[envs] = position
+            if np.count_nonzero(self._slot[envs] != position):
+                raise ResilbenchError("an env appears twice among the frames that continue (or start) an episode")
+
+    def _choose(self, env_index: np.ndarray, rows: Rows) -> Draws:
+        """Start the episodes that begin in this call and draw every frame's label and mixture component.
+
+        The frames that continue an episode are drawn first, in their old
+        episodes; then the new episodes start (a loop over the few envs that
+        reset) and their reset frames are drawn.
+        """
+        before = self._streams.copy()
+        if rows is None:  # the usual step: every frame continues its episode
+            return Draws(*self._draw(env_index), before) if self.components else Draws(None, None, before)
+        continuing, starting = rows
+        if not self.components:
+            self._start_episodes(env_index[starting])
+            return Draws(None, None, before)
+        k = len(env_index)
+        interfered = np.zeros(k, dtype=bool)
+        component = np.zeros(k, dtype=np.int64) if self.mixture is not None else None
+
+        def draw(part: np.ndarray) -> None:
+            interfered[part], drawn = self._draw(env_index[part])
+            if component is not None:
+                component[part] = drawn
+
+        if len(continuing):
+            draw(continuing)
+        self._start_episodes(env_index[starting])
+        draw(starting)
+        return Draws(interfered, component, before)
+
+    def _start_episodes(self, envs: np.ndarray) -> None:
+        for j in envs.tolist():
+            self._start_episode(j)
+        self._all_started = self._all_started or bool(self._started.all())
+
     def _start_episode(self, j: int) -> None:
         pending = self._pending[j]
         if pending is not None:
@@ -202,98 +449,56 @@ class InterferenceProcess:
         else:
             self._episode[j] += 1
         streams = self._streams[j] = EpisodeStreams(self._base[j], int(self._episode[j]))
-        self._runs[j] = self.schedule.start(streams.schedule, int(self._episode[j])) if self.schedule else None
-        self._has_prev[j] = False
+        self._t[j], self._last_drawn[j] = 0, -1
+        if self._schedule_draws is not None:
+            self._schedule_draws.start(j, streams.schedule)
+        if self._type_draws is not None:
+            self._type_draws.start(j, streams.type)
         self._started[j] = True
         if self._records is not None:
             self._records[j].append([])
 
-    def corrupt(self, frames: Any, env_index: Any, first: Any) -> Corruption:
-        """Apply Eq. 1 to ``k`` frames; ``env_index[i]`` is frame ``i``'s env, ``first[i]`` marks a reset frame.
-
-        An env may appear twice, in order: the last frame of its ending episode
-        (``first=False``) and the reset frame of its next one (``first=True``).
-        """
-        frames = np.asarray(frames)
-        env_index = np.asarray(env_index, dtype=np.int64)
-        first = np.asarray(first, dtype=bool).copy()
-        k = len(env_index)
-        if frames.shape != (k, *self.space.shape):
-            raise ResilbenchError(f"expected frames of shape {(k, *self.space.shape)}, got {frames.shape}")
-
-        # A frame has a previous frame unless it starts an episode; an env's final frame
-        # (listed before its reset frame) still sees its own episode's last frame.
-        first |= ~self._started[env_index]
-        previous = self._prev[env_index]
-        has_previous = self._has_prev[env_index] & ~first
-
-        chosen = np.full(k, -1, dtype=np.int64)  # component index per frame, -1 = clean
-        streams: list[EpisodeStreams] = []
-        episode_records: list[list[int]] = []  # where each frame's label is recorded
-        for i, (j, starts) in enumerate(zip(env_index.tolist(), first.tolist(), strict=True)):
-            if starts:
-                self._start_episode(j)
-            streams.append(self._streams[j])  # type: ignore[arg-type]
-            if self._records is not None:
-                episode_records.append(self._records[j][-1])
-            if not self.components:
-                continue
-            interfered = self._runs[j].next()
-            # The type is drawn on every frame, so type draws stay aligned with time steps.
-            component = self.mixture.draw(self._streams[j].type) if self.mixture is not None else 0  # type: ignore[union-attr]
-            if interfered:
-                chosen[i] = component
-
-        obs = frames.copy()
-        labels = np.zeros(k, dtype=np.int64)
-        types = np.full(k, None, dtype=object)
-        x = frames.astype(np.float64)
-        for c, component in enumerate(self.components):
-            idx = np.flatnonzero(chosen == c)
-            if idx.size == 0:
-                continue
-            batch = self._batch(idx, x, env_index, first, previous, has_previous, streams)
-            ok = component.applicable(batch)
-            if not ok.all():
-                idx = idx[ok]
-                if idx.size == 0:
-                    continue
-                batch = self._batch(idx, x, env_index, first, previous, has_previous, streams)
-            obs[idx] = self.space.finish(component.corrupt(batch))
-            labels[idx] = c + 1
-            types[idx] = component.type_id
-
-        # Each env's last frame in the call (its reset frame, if it has two) is what it shows next.
-        reversed_first = np.unique(env_index[::-1], return_index=True)[1]
-        last = k - 1 - reversed_first
-        self._prev[env_index[last]] = obs[last]
-        self._has_prev[env_index[last]] = True
-        for record, label in zip(episode_records, labels.tolist(), strict=False):
-            record.append(label)
-        return Corruption(obs=obs, clean=frames.copy(), labels=labels, types=types)
+    def _draw(self, envs: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """The label of the next frame of each of ``envs`` (distinct envs) and, in a mixture, its component."""
+        t = self._t[envs]
+        # A fixed sequence draws nothing: its labels ignore u.
+        u = self._schedule_draws.take(envs, t) if self._schedule_draws is not None else np.zeros(len(envs))
+        interfered = self.schedule.labels(u, t, self._last_drawn[envs], self._episode[envs])  # type: ignore[union-attr]
+        self._t[envs] = t + 1
+        self._last_drawn[envs] = interfered
+        if self._type_draws is None:
+            return interfered, None
+        # The type is drawn on every frame, clean ones included, so type draws stay aligned with time steps.
+        return interfered, self.mixture.pick(self._type_draws.take(envs, t))  # type: ignore[union-attr]
 
     def _batch(
         self,
         idx: np.ndarray,
-        x: np.ndarray,
+        frames: np.ndarray,
         env_index: np.ndarray,
         first: np.ndarray,
-        previous: np.ndarray,
-        has_previous: np.ndarray,
-        streams: list[EpisodeStreams],
+        before: list[EpisodeStreams | None],
     ) -> Batch:
+        envs, starts = env_index[idx], first[idx]
         return Batch(
-            frames=x[idx],
-            env_index=env_index[idx],
-            first=first[idx],
-            previous=previous[idx],
-            has_previous=has_previous[idx],
-            rngs=[streams[i].noise for i in idx],
+            frames=frames[idx].astype(np.float64, copy=False),
+            env_index=envs,
+            first=starts,
+            previous=self._prev[envs],
+            has_previous=~starts,  # every frame but a reset frame follows one of its own episode
+            rngs=NoiseGenerators(envs, starts, before, self._streams.copy()),  # type: ignore[arg-type]
             space=self.space,
             calibration=self.calibration,
             target=self._target,
             device=self._device,
         )
+
+    def _record(self, env_index: np.ndarray, first: np.ndarray, labels: np.ndarray) -> None:
+        records: list[list[list[int]]] = self._records  # type: ignore[assignment]
+        restarted = set(env_index[first].tolist())
+        for j, starts, label in zip(env_index.tolist(), first.tolist(), labels.tolist(), strict=True):
+            # An ending episode's last frame belongs to the episode before the one that started in this call.
+            records[j][-2 if j in restarted and not starts else -1].append(label)
 
     def recorded_labels(self, env: int = 0) -> list[np.ndarray]:
         """The ``interference_label`` of every frame, one array per episode of env ``env``.

@@ -7,10 +7,13 @@ which the main text calls appendix E) and from a cosine-wave level
 sequence so that two agents can be scored against the very same
 interference (paired evaluation).
 
-A :class:`Schedule` is an immutable description. The engine calls
-:meth:`Schedule.start` at the first frame of every episode with that episode's
-own seeded generator and then asks the returned run for one label per frame,
-so ``t`` below counts frames from the episode's reset frame (``t = 0``).
+A :class:`Schedule` is an immutable description. Its rule
+:meth:`Schedule.labels` turns one uniform draw per frame, taken in order from
+the frame's episode's own seeded generator, into the label ``i_t``, for the
+frames of many envs at once; ``t`` below counts frames from the episode's reset
+frame (``t = 0``). The engine draws those uniforms a block at a time (see
+:mod:`resilbench.interference.process`); :meth:`Schedule.start` gives the
+same labels one frame at a time.
 """
 
 from __future__ import annotations
@@ -31,14 +34,6 @@ from resilbench.interference.base import check_probability
 DEFAULT_LEVEL = 0.2
 
 
-class ScheduleRun(abc.ABC):
-    """The labels of one episode, drawn one frame at a time."""
-
-    @abc.abstractmethod
-    def next(self) -> bool:
-        """The label ``i_t`` of the next frame."""
-
-
 class Schedule(abc.ABC):
     """An immutable description of how ``i_t`` is drawn."""
 
@@ -48,6 +43,8 @@ class Schedule(abc.ABC):
     option_names: ClassVar[tuple[str, ...]]
     #: whether ``level`` means something for this schedule
     uses_level: ClassVar[bool] = True
+    #: whether each frame's label reads a uniform draw (a fixed sequence draws none)
+    draws: ClassVar[bool] = True
 
     @classmethod
     @abc.abstractmethod
@@ -60,8 +57,19 @@ class Schedule(abc.ABC):
         """
 
     @abc.abstractmethod
+    def labels(self, u: np.ndarray, t: np.ndarray, previous: np.ndarray, episode: np.ndarray) -> np.ndarray:
+        """The labels ``i_t`` (bool) of ``k`` frames, each from its own env's episode.
+
+        For frame ``i``: ``u[i]`` is its uniform draw in [0, 1), the next
+        ``random()`` of its episode's schedule generator (unused when
+        :attr:`draws` is false); ``t[i]`` its index in the episode; ``previous[i]``
+        the label drawn for the frame before it (1 or 0; -1 at ``t = 0``); and
+        ``episode[i]`` the episode's number (0-based since the last seeding).
+        """
+
     def start(self, rng: np.random.Generator, episode: int) -> ScheduleRun:
-        """Begin episode number ``episode`` (0-based since the last seeding) with its own generator."""
+        """Begin episode number ``episode`` with its own generator, to draw its labels one frame at a time."""
+        return ScheduleRun(self, rng, episode)
 
     @property
     @abc.abstractmethod
@@ -73,22 +81,32 @@ class Schedule(abc.ABC):
         """Options that rebuild this schedule exactly (``schedule=`` included)."""
 
 
+class ScheduleRun:
+    """The labels of one episode, one frame at a time: :meth:`Schedule.labels` for a single frame."""
+
+    __slots__ = ("episode", "previous", "rng", "schedule", "t")
+
+    def __init__(self, schedule: Schedule, rng: np.random.Generator, episode: int) -> None:
+        self.schedule, self.rng, self.episode = schedule, rng, episode
+        self.t, self.previous = 0, -1
+
+    def next(self) -> bool:
+        """The label ``i_t`` of the next frame."""
+        u = self.rng.random() if self.schedule.draws else 0.0
+        label = bool(
+            self.schedule.labels(
+                np.array([u]), np.array([self.t]), np.array([self.previous]), np.array([self.episode])
+            )[0]
+        )
+        self.t, self.previous = self.t + 1, int(label)
+        return label
+
+
 def _check_level(level: Any) -> float:
     return check_probability("level", level)
 
 
 # --- i.i.d. Bernoulli -------------------------------------------------------------------------
-
-
-class _BernoulliRun(ScheduleRun):
-    __slots__ = ("p", "rng")
-
-    def __init__(self, rng: np.random.Generator, p: float) -> None:
-        self.rng, self.p = rng, p
-
-    def next(self) -> bool:
-        # random() is in [0, 1): p = 0 never interferes and p = 1 always does.
-        return bool(self.rng.random() < self.p)
 
 
 @dataclass(frozen=True)
@@ -106,8 +124,9 @@ class Bernoulli(Schedule):
     def from_options(cls, level: float | None, options: Mapping[str, Any], defaults: Mapping[str, Any]) -> Bernoulli:
         return cls(p=level if level is not None else defaults.get("level", DEFAULT_LEVEL))
 
-    def start(self, rng: np.random.Generator, episode: int) -> ScheduleRun:
-        return _BernoulliRun(rng, self.p)
+    def labels(self, u: np.ndarray, t: np.ndarray, previous: np.ndarray, episode: np.ndarray) -> np.ndarray:
+        # u is in [0, 1): p = 0 never interferes and p = 1 always does.
+        return u < self.p
 
     @property
     def mean_level(self) -> float:
@@ -118,25 +137,6 @@ class Bernoulli(Schedule):
 
 
 # --- two-state Markov chain -------------------------------------------------------------------
-
-
-class _MarkovRun(ScheduleRun):
-    __slots__ = ("p10", "p11", "rng", "state", "stationary")
-
-    def __init__(self, rng: np.random.Generator, p11: float, p10: float, stationary: float) -> None:
-        self.rng, self.p11, self.p10, self.stationary = rng, p11, p10, stationary
-        self.state: bool | None = None
-
-    def next(self) -> bool:
-        if self.state is None:
-            # The first frame is drawn from the stationary distribution, so the
-            # chain is stationary from t = 0 and every frame is interfered with
-            # probability `stationary`.
-            p = self.stationary
-        else:
-            p = self.p11 if self.state else self.p10
-        self.state = bool(self.rng.random() < p)
-        return self.state
 
 
 #: appendix E's chain: P(1|1) = 0.55, P(1|0) = 0.05, stationary rate 0.1
@@ -221,8 +221,12 @@ class Markov(Schedule):
             raise ConfigError(f"level {level:g} with p10 = {p10:g} needs p11 = {p11:.3g} < 0: lower p10 or raise level")
         return cls(p11=p11, p10=p10)
 
-    def start(self, rng: np.random.Generator, episode: int) -> ScheduleRun:
-        return _MarkovRun(rng, self.p11, self.p10, self.mean_level)
+    def labels(self, u: np.ndarray, t: np.ndarray, previous: np.ndarray, episode: np.ndarray) -> np.ndarray:
+        p = np.where(previous > 0, self.p11, self.p10)
+        # The first frame is drawn from the stationary distribution, so the chain is
+        # stationary from t = 0 and every frame is interfered with probability `mean_level`.
+        p[previous < 0] = self.mean_level
+        return u < p
 
     @property
     def mean_level(self) -> float:
@@ -252,18 +256,6 @@ def _from_matrix(matrix: Any) -> tuple[float, float]:
 # --- cosine-wave level ------------------------------------------------------------------------
 
 
-class _CosineRun(ScheduleRun):
-    __slots__ = ("rng", "schedule", "t")
-
-    def __init__(self, rng: np.random.Generator, schedule: CosineWave) -> None:
-        self.rng, self.schedule, self.t = rng, schedule, 0
-
-    def next(self) -> bool:
-        p = self.schedule.level_at(self.t)
-        self.t += 1
-        return bool(self.rng.random() < p)
-
-
 @dataclass(frozen=True)
 class CosineWave(Schedule):
     """``i_t ~ Bernoulli(level(t))``, a cosine-wave level held for ``every`` frames.
@@ -284,6 +276,8 @@ class CosineWave(Schedule):
     high: float
     every: int = 10
     period: int = 200
+    #: level_at() of each block so far (see _block_levels)
+    _levels: np.ndarray = field(init=False, repr=False, compare=False)
     name: ClassVar[str] = "cosine"
     option_names: ClassVar[tuple[str, ...]] = ("low", "high", "every", "period")
 
@@ -298,6 +292,7 @@ class CosineWave(Schedule):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ConfigError(f"{name} must be an integer >= 1 (frames), got {value!r}")
             object.__setattr__(self, name, int(value))
+        object.__setattr__(self, "_levels", np.empty(0))
 
     @classmethod
     def from_options(cls, level: float | None, options: Mapping[str, Any], defaults: Mapping[str, Any]) -> CosineWave:
@@ -325,8 +320,21 @@ class CosineWave(Schedule):
         block_start = (t // self.every) * self.every
         return self.low + (self.high - self.low) * (1.0 - math.cos(2.0 * math.pi * block_start / self.period)) / 2.0
 
-    def start(self, rng: np.random.Generator, episode: int) -> ScheduleRun:
-        return _CosineRun(rng, self)
+    def labels(self, u: np.ndarray, t: np.ndarray, previous: np.ndarray, episode: np.ndarray) -> np.ndarray:
+        block = t // self.every
+        return u < self._block_levels(int(block.max(initial=0)) + 1)[block]
+
+    def _block_levels(self, blocks: int) -> np.ndarray:
+        """``level_at`` of the first ``blocks`` blocks, computed once by ``level_at`` itself.
+
+        Scalar ``math.cos`` keeps every level exactly ``level_at``'s (numpy's
+        vectorised ``cos`` may round differently); the table grows as episodes do.
+        """
+        if blocks > len(self._levels):
+            more = range(len(self._levels), max(blocks, 2 * len(self._levels), 64))
+            levels = [self.level_at(b * self.every) for b in more]
+            object.__setattr__(self, "_levels", np.concatenate([self._levels, levels]))
+        return self._levels
 
     @property
     def mean_level(self) -> float:
@@ -339,18 +347,6 @@ class CosineWave(Schedule):
 
 
 # --- fixed, recorded sequence -----------------------------------------------------------------
-
-
-class _FixedRun(ScheduleRun):
-    __slots__ = ("row", "t")
-
-    def __init__(self, row: np.ndarray) -> None:
-        self.row, self.t = row, 0
-
-    def next(self) -> bool:
-        label = bool(self.row[self.t % len(self.row)])
-        self.t += 1
-        return label
 
 
 @dataclass(frozen=True, eq=False)
@@ -368,12 +364,22 @@ class Fixed(Schedule):
     """
 
     sequence: tuple[np.ndarray, ...] = field(repr=False)
+    #: the rows side by side, padded to the longest, and their lengths, for labels() to index many frames at once
+    _table: np.ndarray = field(init=False, repr=False)
+    _lengths: np.ndarray = field(init=False, repr=False)
     name: ClassVar[str] = "fixed"
     option_names: ClassVar[tuple[str, ...]] = ("sequence",)
     uses_level: ClassVar[bool] = False
+    draws: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "sequence", _rows(self.sequence))
+        rows = _rows(self.sequence)
+        object.__setattr__(self, "sequence", rows)
+        table = np.zeros((len(rows), max(len(row) for row in rows)), dtype=bool)
+        for r, row in enumerate(rows):
+            table[r, : len(row)] = row
+        object.__setattr__(self, "_table", table)
+        object.__setattr__(self, "_lengths", np.array([len(row) for row in rows], dtype=np.int64))
 
     @classmethod
     def from_options(cls, level: float | None, options: Mapping[str, Any], defaults: Mapping[str, Any]) -> Fixed:
@@ -383,8 +389,9 @@ class Fixed(Schedule):
             raise ConfigError("the fixed schedule needs sequence=[0, 1, ...] (or one list per episode)")
         return cls(sequence=options["sequence"])
 
-    def start(self, rng: np.random.Generator, episode: int) -> ScheduleRun:
-        return _FixedRun(self.sequence[episode % len(self.sequence)])
+    def labels(self, u: np.ndarray, t: np.ndarray, previous: np.ndarray, episode: np.ndarray) -> np.ndarray:
+        row = episode % len(self.sequence)
+        return self._table[row, t % self._lengths[row]]
 
     @property
     def mean_level(self) -> float:

@@ -140,6 +140,8 @@ class InterferenceWrapper(EngineView, gym.Wrapper, gym.utils.RecordConstructorAr
         self.process = InterferenceProcess(obj, sched, space, 1, seeds=[seed], calibration=cal, record=record)
         self._first_seed = None if seed is None else check_seed(seed)
         self._reset_once = False
+        self._env_index = np.zeros(1, dtype=np.int64)
+        self._reset_frame, self._step_frame = np.ones(1, dtype=bool), np.zeros(1, dtype=bool)
 
     @property
     def interference_seed(self) -> int | tuple[int, ...]:
@@ -165,12 +167,12 @@ class InterferenceWrapper(EngineView, gym.Wrapper, gym.utils.RecordConstructorAr
         if seed is not None:
             self.process.reseed([seed])
         obs, info = self.env.reset(seed=seed, options=options)
-        result = self.process.corrupt(np.asarray(obs)[None], [0], [True])
+        result = self.process.corrupt(np.asarray(obs)[None], self._env_index, self._reset_frame)
         return result.obs[0], {**info, **result.info(0)}
 
     def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
-        result = self.process.corrupt(np.asarray(obs)[None], [0], [False])
+        result = self.process.corrupt(np.asarray(obs)[None], self._env_index, self._step_frame)
         return result.obs[0], reward, terminated, truncated, {**info, **result.info(0)}
 
 
@@ -226,6 +228,8 @@ class VectorInterferenceWrapper(EngineView, VectorWrapper):
         self._pending_reset = np.zeros(n, dtype=bool)  # NEXT_STEP: sub-envs whose next step is a reset
         self._last_obs: np.ndarray | None = None
         self._reset_once = False
+        self._every_env = np.arange(n)  # constant index arrays: the engine never writes into its arguments
+        self._no_env, self._no_reset = np.empty(0, dtype=np.int64), np.zeros(n, dtype=bool)
 
     @property
     def interference_seeds(self) -> list[int | tuple[int, ...]]:
@@ -255,7 +259,7 @@ class VectorInterferenceWrapper(EngineView, VectorWrapper):
             seed = self._first_seeds  # type: ignore[assignment]
         self._reset_once = True
         mask = None if options is None else options.get("reset_mask")  # read before the env pops it
-        index = np.arange(n) if mask is None else np.flatnonzero(mask)
+        index = self._every_env if mask is None else np.flatnonzero(mask)
         if seed is not None:
             per_env = seed_list(seed, n)
             chosen = [j for j in index if per_env[j] is not None]
@@ -271,7 +275,7 @@ class VectorInterferenceWrapper(EngineView, VectorWrapper):
         self._pending_reset[index] = False
         self._last_obs = out.copy()
         info = dict(info)
-        _put(info, result, slice(None), index, n)
+        _put(info, result, slice(None), None if mask is None else index, n)
         return out, info
 
     def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
@@ -279,24 +283,23 @@ class VectorInterferenceWrapper(EngineView, VectorWrapper):
         obs = np.asarray(obs)
         n = self.num_envs
         done = np.logical_or(terminations, truncations)
+        final = self._no_env
         if self.autoreset_mode == AutoresetMode.SAME_STEP:
-            final = np.flatnonzero(done)
-            first = done.copy()
+            if np.count_nonzero(done):
+                final = np.flatnonzero(done)
+            first = done
         elif self.autoreset_mode == AutoresetMode.NEXT_STEP:
-            final = np.empty(0, dtype=np.int64)
-            first = self._pending_reset.copy()
-            self._pending_reset = done.copy()
+            first, self._pending_reset = self._pending_reset, done
         else:
-            final = np.empty(0, dtype=np.int64)
-            first = np.zeros(n, dtype=bool)
+            first = self._no_reset
         m = len(final)
         if m:
             # The ending episode's last frames go first, so each env's old episode ends before its new one starts.
-            frames = np.concatenate([np.stack([np.asarray(info["final_obs"][j]) for j in final]), obs])
-            env_index = np.concatenate([final, np.arange(n)])
+            frames = np.concatenate([np.array([info["final_obs"][j] for j in final]), obs])
+            env_index = np.concatenate([final, self._every_env])
             firsts = np.concatenate([np.zeros(m, dtype=bool), first])
         else:
-            frames, env_index, firsts = obs, np.arange(n), first
+            frames, env_index, firsts = obs, self._every_env, first
         result = self.process.corrupt(frames, env_index, firsts)
         info = dict(info)
         if m:
@@ -308,25 +311,41 @@ class VectorInterferenceWrapper(EngineView, VectorWrapper):
             _put(final_info, result, slice(0, m), final, n)
             info["final_info"] = final_info
         out = result.obs[m:]
-        _put(info, result, slice(m, None), np.arange(n), n)
+        _put(info, result, slice(m, None), None, n)
         self._last_obs = out.copy()
         return out, rewards, terminations, truncations, info
 
 
-def _put(info: dict[str, Any], result: Corruption, rows: slice, index: np.ndarray, n: int) -> None:
-    """Add the four keys for sub-envs ``index`` (from ``result[rows]``) as Gymnasium's vector infos do."""
+def _put(info: dict[str, Any], result: Corruption, rows: slice, index: np.ndarray | None, n: int) -> None:
+    """Add the four keys for sub-envs ``index`` (None: all) from ``result[rows]``, as Gymnasium's vector infos do.
+
+    The engine makes fresh arrays in every call and never touches them again,
+    so when the rows are every sub-env's, they are the columns themselves.
+    """
     labels = result.labels[rows]
     clean = result.clean[rows]
+    values = {
+        "interfered": labels > 0,
+        "interference_type": result.types[rows],
+        "interference_label": labels,
+        "clean_obs": clean,
+    }
+    if index is None:
+        mask = np.ones(n, dtype=bool)
+        for key, value in values.items():
+            info[key] = value
+            info[f"_{key}"] = mask.copy()
+        return
     mask = np.zeros(n, dtype=bool)
     mask[index] = True
     columns = {
-        "interfered": (np.zeros(n, dtype=bool), labels > 0),
-        "interference_type": (np.full(n, None, dtype=object), result.types[rows]),
-        "interference_label": (np.zeros(n, dtype=np.int64), labels),
-        "clean_obs": (np.zeros((n, *clean.shape[1:]), dtype=clean.dtype), clean),
+        "interfered": np.zeros(n, dtype=bool),
+        "interference_type": np.empty(n, dtype=object),  # None everywhere
+        "interference_label": np.zeros(n, dtype=np.int64),
+        "clean_obs": np.zeros((n, *clean.shape[1:]), dtype=clean.dtype),
     }
-    for key, (column, values) in columns.items():
-        column[index] = values
+    for key, column in columns.items():
+        column[index] = values[key]
         info[key] = column
         info[f"_{key}"] = mask.copy()
 
