@@ -5,7 +5,8 @@ wrapped around the few calls that separate the parts, each timed on its own
 object, so nothing else changes and the timers cost well under 1% (about 0.3
 us per call, a dozen calls per step of ~1 ms):
 
-- **env stepping**: ``SyncVectorEnv.step`` (CartPole physics and autoreset);
+- **env stepping**: the vector env's ``step`` (CartPole physics and autoreset: the numpy
+  vector env for several seeds, ``SyncVectorEnv`` for one, see ``resilbench.make``);
 - **interference wrapper**: ``VectorInterferenceWrapper.step`` minus the env step
   (Eq. 1: schedule draws, ``I(x)``, the info keys);
 - **agent**: ``act`` (forward pass and exploration) and ``observe``, split into
@@ -97,7 +98,7 @@ def profile_training(agent_id: str, n_seeds: int, steps: int, *, cprofile: str |
     work = build_workload(agent_id, n_seeds, steps, learning_starts=learning_starts)
     timers = Timers()
     agent, env = work.agent, work.env
-    inner = env.env  # the SyncVectorEnv under the interference wrapper
+    inner = env.env  # the vector env under the interference wrapper
     inner.step = timers.wrap("env", inner.step)
     env.step = timers.wrap("interference_wrapper", env.step)
     agent.act = timers.wrap("act", agent.act)

@@ -3,7 +3,7 @@
 The workload is the paper's CartPole-v0 protocol (Env1) with its training
 interference, 20% i.i.d. black-out, cut to a fixed number of env steps:
 :func:`resilbench.harness.train.train` (Algorithm 1) runs ``S`` members (seeds)
-in one batched model over a ``SyncVectorEnv`` of ``S`` sub-envs, with
+in one batched model over a vector env of ``S`` sub-envs (as ``make_vector_env`` builds it), with
 ``learning_starts`` small so that nearly every step includes one gradient step
 per member (``train_freq = 1``). Periodic evaluation and the early stop are off,
 so every configuration does the same work per member-step. Agent hyperparameters
