@@ -104,7 +104,9 @@ def grid(
     numbers, see ``resilbench.harness.concat``); ``per_cell`` runs one command per
     (agent, type) cell instead.
     """
-    units = [(a, [t]) for a in agents for t in types] if per_cell else [(a, list(types)) for a in agents]
+    # CIQ's units take 2-3x the others': started first, they leave the short ones to fill both cores at the end
+    ordered = sorted(agents, key=lambda a: agent_family(a) != "ciq") if jobs > 1 else list(agents)
+    units = [(a, [t]) for a in ordered for t in types] if per_cell else [(a, list(types)) for a in ordered]
 
     def one(unit: tuple[str, list[str]]) -> dict[str, Any]:
         agent, kinds = unit

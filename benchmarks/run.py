@@ -52,24 +52,34 @@ def say(*parts: Any) -> None:
 # ----------------------------------------------------------------------------- parts
 
 
+def _isolated(fn: Callable[..., dict[str, Any]], *fn_args: Any) -> dict[str, Any]:
+    """``fn(*fn_args)`` in a fresh process: no measurement inherits another's memory, caches or threads."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return pool.submit(fn, *fn_args).result()
+
+
 def part_throughput(args: argparse.Namespace) -> dict[str, Any]:
-    """Interleaved rounds: every configuration once per round, so load changes hit all of them alike."""
+    """Interleaved rounds: every configuration once per round, each in a fresh process, so load changes
+    hit all of them alike and none runs in memory another one left behind."""
     from benchmarks import ceiling, sb3_baseline, throughput
 
-    runs: list[tuple[str, Callable[[], dict[str, Any]]]] = []
+    runs: list[tuple[str, Callable[..., dict[str, Any]], tuple[Any, ...]]] = []
     if sb3_baseline.available():
-        runs.append(("sb3-dqn/1", lambda: sb3_baseline.sb3_throughput(args.steps)))
+        runs.append(("sb3-dqn/1", sb3_baseline.sb3_throughput, (args.steps,)))
     else:
         say("stable-baselines3 is not installed (pip install -e '.[bench]'): no baseline ratio")
     for agent in args.agents:
         for n in args.seeds:
-            runs.append((f"{agent}/{n}", lambda agent=agent, n=n: throughput.harness_throughput(agent, n, args.steps)))
+            runs.append((f"{agent}/{n}", throughput.harness_throughput, (agent, n, args.steps)))
     for n in args.ceiling_seeds:
-        runs.append((f"minimal-dqn/{n}", lambda n=n: ceiling.minimal_throughput(n, args.steps)))
-    samples: dict[str, list[dict[str, Any]]] = {name: [] for name, _ in runs}
+        runs.append((f"minimal-dqn/{n}", ceiling.minimal_throughput, (n, args.steps)))
+    samples: dict[str, list[dict[str, Any]]] = {name: [] for name, _, _ in runs}
     for r in range(args.repeats):
-        for name, fn in runs:
-            result = fn()
+        for name, fn, fn_args in runs:
+            result = _isolated(fn, *fn_args)
             samples[name].append(result)
             say(f"  round {r + 1}/{args.repeats} {name:>16}: {result['env_steps_per_s']:9.0f} env-steps/s")
     rows = []
