@@ -13,9 +13,11 @@ also yields the action the agent would have taken on the clean observation
 
 from __future__ import annotations
 
+import functools
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -68,6 +70,25 @@ class StepObserver:
         return False
 
 
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def in_condition_streams(evaluation: F) -> F:
+    """Run ``evaluation(agent, envs, seeds, condition, ...)`` inside ``agent.evaluation_streams`` of ``condition``.
+
+    So a member's evaluation draws depend on its own seed, weights and the
+    condition alone (see :meth:`~resilbench.agents.base.Agent.evaluation_streams`).
+    """
+
+    @functools.wraps(evaluation)
+    def keyed(agent: Agent, envs: Any, seeds: Any, condition: str, *args: Any, **kwargs: Any) -> Any:
+        with agent.evaluation_streams(streams_key(condition)):
+            return evaluation(agent, envs, seeds, condition, *args, **kwargs)
+
+    return keyed  # type: ignore[return-value]
+
+
+@in_condition_streams
 def evaluate(
     agent: Agent,
     env: Any,
@@ -78,25 +99,7 @@ def evaluate(
     seed_base: int,
     observer: StepObserver | None = None,
 ) -> list[list[EpisodeTrace]]:
-    """Play ``episodes`` greedy episodes per member on ``env`` (autoreset disabled); return their traces.
-
-    The agent acts inside :meth:`~resilbench.agents.base.Agent.evaluation_streams` keyed by
-    ``condition``, so a member's traces depend on its own seed and weights alone.
-    """
-    with agent.evaluation_streams(streams_key(condition)):
-        return _evaluate(agent, env, seeds, condition, episodes, frame_stack, seed_base, observer)
-
-
-def _evaluate(
-    agent: Agent,
-    env: Any,
-    seeds: list[int],
-    condition: str,
-    episodes: int,
-    frame_stack: int,
-    seed_base: int,
-    observer: StepObserver | None,
-) -> list[list[EpisodeTrace]]:
+    """Play ``episodes`` greedy episodes per member on ``env`` (autoreset disabled); return their traces."""
     import torch
 
     n = agent.n_members

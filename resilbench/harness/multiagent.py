@@ -74,7 +74,14 @@ import numpy as np
 from resilbench.agents.base import ActOutput, Agent
 from resilbench.errors import ConfigError, ResilbenchError
 from resilbench.harness import scoring
-from resilbench.harness.evaluate import FIELDS, EpisodeTrace, StepObserver, episode_seed, streams_key
+from resilbench.harness.evaluate import (
+    FIELDS,
+    EpisodeTrace,
+    StepObserver,
+    episode_seed,
+    in_condition_streams,
+    streams_key,
+)
 from resilbench.harness.history import History
 from resilbench.harness.protocol import Protocol, TestCondition
 from resilbench.harness.train import MemberLog, MemberSnapshots, divergence, record_evaluation
@@ -435,6 +442,7 @@ def train_multiagent(
 # --------------------------------------------------------------------------- evaluation
 
 
+@in_condition_streams
 def evaluate_multiagent(
     agent: Agent,
     envs: Sequence[Any],
@@ -454,20 +462,6 @@ def evaluate_multiagent(
     states and interference. A trace holds the steps its agent was in the
     episode. ``observer`` sees agent 0 of each env, as member ``k`` = seed ``k``.
     """
-    with agent.evaluation_streams(streams_key(condition)):  # see evaluate(): a member's draws are its own
-        return _evaluate_multiagent(agent, envs, layout, condition, episodes, frame_stack, seed_base, observer)
-
-
-def _evaluate_multiagent(
-    agent: Agent,
-    envs: Sequence[Any],
-    layout: Layout,
-    condition: str,
-    episodes: int,
-    frame_stack: int,
-    seed_base: int,
-    observer: StepObserver | None,
-) -> list[list[list[EpisodeTrace]]]:
     import torch
 
     s_count, n_agents = layout.n_seeds, layout.n_agents
