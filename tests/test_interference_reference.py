@@ -15,7 +15,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 _SCRIPT = Path(__file__).parent / "data" / "interference_reference.py"
 _spec = importlib.util.spec_from_file_location("interference_reference", _SCRIPT)
@@ -32,12 +31,7 @@ def recorded():
         return {name: data[name] for name in data.files}
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _paths(arrays: dict[str, np.ndarray], name: str) -> dict[str, tuple[np.ndarray, list]]:

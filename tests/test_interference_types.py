@@ -33,13 +33,7 @@ from resilbench.interference.schedules import Bernoulli, Fixed
 from resilbench.interference.wrappers import InterferenceWrapper
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    # tiny networks: one thread is fastest, and the test machine is shared
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_blackout_zeroes_every_dimension():

@@ -34,13 +34,7 @@ def _cache(tmp_path_factory, monkeypatch):
     monkeypatch.setenv("RESILBENCH_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    # tiny networks: one thread is fastest, and the test machine is shared
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 class SoftQ(torch.nn.Module):
