@@ -13,14 +13,14 @@ def _flat(seed: int) -> torch.nn.Parameter:
     return p
 
 
-@pytest.mark.parametrize("weight_decay", [0.0, 1e-4])
-def test_flat_adam_equals_torch_fused_adam(weight_decay):
+@pytest.mark.parametrize(("weight_decay", "grad_scale"), [(0.0, 10.0), (1e-4, 1e-3)])
+def test_flat_adam_equals_torch_fused_adam(weight_decay, grad_scale):
     ours, theirs = _flat(0), _flat(0)
     flat_adam = FlatAdam(ours, lr=5e-4, weight_decay=weight_decay)
     torch_adam = torch.optim.Adam([theirs], lr=5e-4, weight_decay=weight_decay, fused=True)
     gen = torch.Generator().manual_seed(1)
     for _ in range(200):
-        grad = torch.randn(3, 48, generator=gen) * 10.0
+        grad = torch.randn(3, 48, generator=gen) * grad_scale
         ours.grad.copy_(grad)
         theirs.grad.copy_(grad)
         flat_adam.step()
