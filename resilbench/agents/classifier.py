@@ -92,15 +92,7 @@ class DQNCFAgent(DQNAgent):
     q_net_options: ClassVar[dict[str, Any]] = {"label_input": True}
 
     def build_model(self, generators: Sequence[torch.Generator]) -> nn.Module:
-        q_net = QNetwork(
-            generators,
-            self.frame_shape,
-            self.frame_stack,
-            self.num_actions,
-            self.config,
-            scale=self.scale,
-            **self.q_net_options,
-        )
+        q_net = self.q_network(generators, **self.q_net_options)
         classifier = LabelClassifier(generators, self.frame_shape, self.frame_stack, self.config, self.scale)
         return ClassifierQModel(q_net, classifier)
 
@@ -176,16 +168,6 @@ class NoisyNetAgent(DQNCFAgent):
     Config = NoisyNetConfig
 
     def build_model(self, generators: Sequence[torch.Generator]) -> nn.Module:
-        q_net = QNetwork(
-            generators,
-            self.frame_shape,
-            self.frame_stack,
-            self.num_actions,
-            self.config,
-            scale=self.scale,
-            noisy=True,
-            sigma0=self.config.sigma0,
-            label_input=True,
-        )
+        q_net = self.q_network(generators, noisy=True, sigma0=self.config.sigma0, label_input=True)
         classifier = LabelClassifier(generators, self.frame_shape, self.frame_stack, self.config, self.scale)
         return ClassifierQModel(q_net, classifier)

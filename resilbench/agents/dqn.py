@@ -259,7 +259,13 @@ class DQNAgent(Agent):
     # ----------------------------------------------------------------- what subclasses change
 
     def build_model(self, generators: Sequence[torch.Generator]) -> nn.Module:
-        return QNetwork(generators, self.frame_shape, self.frame_stack, self.num_actions, self.config, scale=self.scale)
+        return self.q_network(generators)
+
+    def q_network(self, generators: Sequence[torch.Generator], **options: Any) -> QNetwork:
+        """This agent's :class:`QNetwork` for its frames, actions and config, with ``options`` (dueling, noisy...)."""
+        return QNetwork(
+            generators, self.frame_shape, self.frame_stack, self.num_actions, self.config, scale=self.scale, **options
+        )
 
     def build_replay(self) -> FrameReplay:
         return FrameReplay(
@@ -560,15 +566,7 @@ class DuelingAgent(DDQNAgent):
     """DDQN with a dueling head (Wang et al. 2016): ``Q = V + A - mean_a A`` on the shared hidden layers."""
 
     def build_model(self, generators: Sequence[torch.Generator]) -> nn.Module:
-        return QNetwork(
-            generators,
-            self.frame_shape,
-            self.frame_stack,
-            self.num_actions,
-            self.config,
-            scale=self.scale,
-            dueling=True,
-        )
+        return self.q_network(generators, dueling=True)
 
 
 @dataclass(frozen=True)

@@ -161,40 +161,30 @@ GYM_MUJOCO_OBS = {
 }
 
 
+def _cartpole(version: int, description: str, target: float, steps: int) -> EnvSpec:
+    """Gymnasium's CartPole-v{version} as Env1 sees it (4 stacked frames, the numpy vector env)."""
+    return EnvSpec(
+        id=f"cartpole-v{version}",
+        entry_point="resilbench.envs.classic:make",
+        description=description,
+        observation="vector",
+        action_space="discrete",
+        target=target,
+        frame_stack=4,
+        max_episode_steps=steps,
+        family="gymnasium",
+        kwargs={"gym_id": f"CartPole-v{version}"},
+        agent_defaults=CARTPOLE_AGENT,
+        calibration=VECTOR_CALIBRATION,
+        obs_names=CARTPOLE_OBS,
+        vector_entry_point=CARTPOLE_VECTOR,
+    )
+
+
 def _specs() -> list[EnvSpec]:
     specs = [
-        EnvSpec(
-            id="cartpole-v0",
-            entry_point="resilbench.envs.classic:make",
-            description="The paper's Env1 (default): CartPole-v0, 200 steps, solved at 195",
-            observation="vector",
-            action_space="discrete",
-            target=195.0,
-            frame_stack=4,
-            max_episode_steps=200,
-            family="gymnasium",
-            kwargs={"gym_id": "CartPole-v0"},
-            agent_defaults=CARTPOLE_AGENT,
-            calibration=VECTOR_CALIBRATION,
-            obs_names=CARTPOLE_OBS,
-            vector_entry_point=CARTPOLE_VECTOR,
-        ),
-        EnvSpec(
-            id="cartpole-v1",
-            entry_point="resilbench.envs.classic:make",
-            description="CartPole-v1: Env1 with 500-step episodes, solved at 475",
-            observation="vector",
-            action_space="discrete",
-            target=475.0,
-            frame_stack=4,
-            max_episode_steps=500,
-            family="gymnasium",
-            kwargs={"gym_id": "CartPole-v1"},
-            agent_defaults=CARTPOLE_AGENT,
-            calibration=VECTOR_CALIBRATION,
-            obs_names=CARTPOLE_OBS,
-            vector_entry_point=CARTPOLE_VECTOR,
-        ),
+        _cartpole(0, "The paper's Env1 (default): CartPole-v0, 200 steps, solved at 195", 195.0, 200),
+        _cartpole(1, "CartPole-v1: Env1 with 500-step episodes, solved at 475", 475.0, 500),
         EnvSpec(
             id="lunarlander-v3",
             entry_point="resilbench.envs.classic:make",
