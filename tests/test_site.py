@@ -31,13 +31,14 @@ from resilbench.site.html import run_command
 
 
 def _make_runs(runs: str) -> None:
-    """Five smoke-v2 runs (2 seeds each): dqn and ciq under black-out, and under FGSM at eps 0.05 and 0.2 (dqn;
-    that run with a budget sweep over eps 0.1 and 0.5)."""
+    """Six smoke-v2 runs (2 seeds each): dqn and ciq under black-out, and under FGSM at eps 0.05 and 0.2 (dqn;
+    that run with a budget sweep over eps 0.1 and 0.5), and ciq trained under FGSM at eps 0.05 and tested under
+    the worst case of the attack suite."""
     import torch
 
-    def request(agent, kind, eps_grid=None, **options):
+    def request(agent, kind, eps_grid=None, test=None, **options):
         return RunRequest(agent_id=agent, interference_id=kind, protocol_id="smoke-v2", out_dir=runs, n_seeds=2,
-                          interference_options=options, eps_grid=eps_grid)
+                          interference_options=options, eps_grid=eps_grid, test_interference_id=test)
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -45,6 +46,7 @@ def _make_runs(runs: str) -> None:
         run_benchmarks([request("dqn", "blackout"), request("dqn", "fgsm", eps=0.05)], progress=False)
         run_benchmarks([request("dqn", "fgsm", eps_grid=(0.1, 0.5), eps=0.2)], progress=False)
         run_benchmarks([request("ciq", "blackout"), request("ciq", "fgsm", eps=0.05)], progress=False)
+        run_benchmarks([request("ciq", "fgsm", test="worst-case-v0", eps=0.05)], progress=False)
     finally:
         torch.set_num_threads(threads)
 
@@ -125,7 +127,7 @@ def test_render_writes_an_index_and_one_self_contained_page_per_leaderboard(site
     root, board_path, rendered = site
     assert sorted(p.relative_to(rendered.out_dir).as_posix() for p in rendered.files) == [
         "index.html", "smoke-v2/cartpole-v0.html"]
-    assert rendered.boards == 1 and rendered.entries == 5
+    assert rendered.boards == 1 and rendered.entries == 6
     index = _parse(rendered.out_dir / "index.html")
     assert "smoke-v2/cartpole-v0.html" in index.links
     page = _parse(_board_page(site))
@@ -141,7 +143,8 @@ def test_one_sortable_table_per_training_interference_with_intervals_and_paramet
     board = read_json(board_path, schema="leaderboard")
     page = _parse(_board_page(site))
     tables = {k: v for k, v in page.tables.items() if k.startswith("table-") and k != "table-overview"}
-    assert sorted(tables) == ["table-blackout-v0-0.2-blackout-v0", "table-fgsm-v0-0.2-fgsm-v0"]
+    assert sorted(tables) == ["table-blackout-v0-0.2-blackout-v0", "table-fgsm-v0-0.2-fgsm-v0",
+                            "table-fgsm-v0-0.2-worst-case-v0"]
     assert sum(len(t["rows"]) for t in tables.values()) == len(board["entries"])
     blackout = tables["table-blackout-v0-0.2-blackout-v0"]
     header = [c["text"].strip() for c in blackout["head"][0]]
@@ -165,14 +168,19 @@ def test_the_overview_gives_each_agent_its_return_per_section(site):
     _, board_path, _ = site
     board = read_json(board_path)
     overview = _parse(_board_page(site)).tables["table-overview"]
-    assert [c["text"] for c in overview["head"][0]] == ["agent", "blackout-v0 at p = 0.2", "fgsm-v0 at p = 0.2"]
+    assert [c["text"] for c in overview["head"][0]] == [
+        "agent", "adversarial (worst case): fgsm-v0 at p = 0.2, tested under worst-case-v0", "blackout-v0 at p = 0.2",
+        "fgsm-v0 at p = 0.2 (single attack)"], "the worst case first; one gradient attack is never the adversarial score"
     rows = {r[0]["text"]: r for r in overview["rows"]}
     assert sorted(rows) == ["ciq-v0", "dqn-v0"]
     for agent, row in rows.items():
         entry = next(e for e in board["entries"] if e["agent"] == agent and e["interference"] == "blackout-v0")
-        assert float(row[1]["v"]) == pytest.approx(entry["scores"]["p=0.20"]["mean_return"])
-    assert rows["dqn-v0"][2]["text"] == "2 entries", "two eps: no one number"
-    assert rows["ciq-v0"][2]["v"] not in ("", None)
+        assert float(row[2]["v"]) == pytest.approx(entry["scores"]["p=0.20"]["mean_return"])
+    worst = next(e for e in board["entries"] if e["test_interference"] == "worst-case-v0")
+    assert float(rows["ciq-v0"][1]["v"]) == pytest.approx(worst["scores"]["p=0.20"]["mean_return"])
+    assert rows["dqn-v0"][1]["v"] == "", "dqn has no worst-case entry"
+    assert rows["dqn-v0"][3]["text"] == "2 entries", "two eps: no one number"
+    assert rows["ciq-v0"][3]["v"] not in ("", None)
 
 
 def test_the_eps_budget_curve_places_each_entry_at_its_eps(site):
@@ -257,7 +265,7 @@ def test_a_board_without_its_result_files_or_parameter_counts_still_renders(site
     target = _copy_board(site, tmp_path, drop)  # moved: its result files are not beside it
     rendered = render([str(target)], tmp_path / "out")
     text = (rendered.out_dir / "smoke-v2" / "cartpole-v0.html").read_text()
-    assert text.count("its result file is not here") == 2 * 5, "under its table and in its provenance"
+    assert text.count("its result file is not here") == 2 * 6, "under its table and in its provenance"
     assert "Probability of improvement" not in text, "no per-seed scores, no probability of improvement"
     page = _parse(rendered.out_dir / "smoke-v2" / "cartpole-v0.html")
     rows = [r for k, t in page.tables.items() if k != "table-overview" for r in t["rows"]]
@@ -383,7 +391,7 @@ def test_the_cli_renders_and_says_where(site, tmp_path):
                            str(board_path), "--validate", "--reference", "ciq"],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
-    assert "wrote 2 pages (1 leaderboards, 5 entries" in proc.stdout
+    assert "wrote 2 pages (1 leaderboards, 6 entries" in proc.stdout
     assert "Probability of improvement of ciq-v0" in (tmp_path / "o" / "smoke-v2" / "cartpole-v0.html").read_text()
 
 
@@ -519,7 +527,8 @@ def test_the_site_in_headless_chromium(site, browser, tmp_path):
         "table.tHead.rows[0].cells[index].dispatchEvent(new KeyboardEvent('keydown', {key: 'Enter'}));")))
     assert keyboard[0][2] == "ascending", "a header sorts from the keyboard too"
 
-    # the plots render: every one is laid out at a visible size, with visible marks in it
+    # the plots render: every one is laid out at a visible size (a one-entry interval plot is about 90 px high),
+    # with visible marks in it
     plots = browser.evaluate("""Array.from(document.querySelectorAll('svg.plot')).map(svg => {
         const box = svg.getBoundingClientRect();
         const marks = Array.from(svg.querySelectorAll('circle.point, polyline.series, rect.interval, line.estimate'))
@@ -529,7 +538,7 @@ def test_the_site_in_headless_chromium(site, browser, tmp_path):
     kinds = [p[0] for p in plots]
     assert kinds.count("line") >= 5 and kinds.count("interval") >= 5, plots
     for kind, label, width, height, marks in plots:
-        assert width > 300 and height > 100 and marks > 0, (kind, label, width, height, marks)
+        assert width > 300 and height > 80 and marks > 0, (kind, label, width, height, marks)
     labels = [p[1] for p in plots]
     assert any(label.startswith("Probability of improvement") for label in labels)
     assert "Return at p=0.20 vs eps" in labels

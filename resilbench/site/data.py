@@ -73,6 +73,24 @@ class Section:
         return f"{self.interference} at p = {self.level:g}{tested}"
 
     @property
+    def attack(self) -> str | None:
+        """``"worst case"`` for a worst-case evaluation, ``"single attack"`` for one gradient attack, else None.
+
+        A defence is scored against attacks by the worst case over the suite (``worst-case-v0``); one attack is
+        a bound on the harm, never the adversarial score (docs/interference.md). The type's spec says whether
+        it attacks through gradients; a type not installed here says nothing.
+        """
+        if self.test_interference.startswith("worst-case-"):
+            return "worst case"
+        from resilbench.plugins import get_plugins
+
+        try:
+            spec = get_plugins().interferences.get(self.test_interference)
+        except ResilbenchError:
+            return None
+        return "single attack" if spec.needs_gradients else None
+
+    @property
     def slug(self) -> str:
         return _slug(f"{self.interference}-{self.level:g}-{self.test_interference}")
 
@@ -246,7 +264,8 @@ def load_pages(files: list[Path]) -> list[Page]:
             _label_rows(section)
             section.rows.sort(key=lambda r: (-(r.score(section.headline).get("mean_return") or float("-inf")),
                                              r.label))
-        pages.append(Page(path, board, [sections[k] for k in sorted(sections)]))
+        ordered = sorted(sections, key=lambda k: (sections[k].attack != "worst case", k))  # the adversarial score first
+        pages.append(Page(path, board, [sections[k] for k in ordered]))
     slugs = [p.slug for p in pages]
     if len(set(slugs)) != len(slugs):
         twice = sorted({s for s in slugs if slugs.count(s) > 1})

@@ -120,7 +120,7 @@ def section_html(section: Section, reference: str | None) -> str:
     notes = [f"{escape(r.label)}: {escape(r.result_note)}" for r in section.rows if r.result_note]
     shared = f" Options of every entry: {escape(', '.join(section.shared_options))}." if section.shared_options else ""
     note_html = "".join(f'<p class="note">{n}</p>' for n in notes)
-    return (f'<section class="board-section" id="{section.slug}"><h2>{escape(section.title)}</h2>'
+    return (f'<section class="board-section" id="{section.slug}"><h2>{escape(_titled(section))}</h2>'
             f'<p class="meta">{len(section.rows)} entries; ranked by mean return at {escape(section.headline)}; '
             f"click a column header to sort.{shared}</p>"
             f"{section_table(section)}{note_html}<div class=\"plots\">{''.join(plots)}</div></section>")
@@ -187,7 +187,7 @@ def overview_table(page: Page) -> str:
     if len(page.sections) < 2:
         return ""
     agents = sorted({r.entry["agent"] for s in page.sections for r in s.rows})
-    headers = [_header("agent", False)] + [_header(s.title, title=f"mean return at {s.headline}")
+    headers = [_header("agent", False)] + [_header(_titled(s), title=f"mean return at {s.headline}")
                                            for s in page.sections]
     body = []
     for agent in agents:
@@ -203,9 +203,18 @@ def overview_table(page: Page) -> str:
                 cells.append('<td data-v="">-</td>')
         body.append(f"<tr>{''.join(cells)}</tr>")
     return ('<h2 id="overview">Overview</h2><p class="meta">Mean return over seeds at each section\'s training '
-            "level, with its interval.</p>"
+            "level, with its interval. The adversarial score is the worst case over the attack suite "
+            "(worst-case-v0, first); a single gradient attack only bounds the harm from below.</p>"
             f'<div class="scroll"><table class="sortable" id="table-overview"><thead><tr>{"".join(headers)}</tr>'
             f"</thead><tbody>{''.join(body)}</tbody></table></div>")
+
+
+def _titled(section: Section) -> str:
+    if section.attack == "worst case":
+        return f"adversarial (worst case): {section.title}"
+    if section.attack == "single attack":
+        return f"{section.title} (single attack)"
+    return section.title
 
 
 def page_html(page: Page, page_dir: Path, reference: str | None, link_results: bool) -> str:
