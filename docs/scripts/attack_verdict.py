@@ -11,6 +11,8 @@ those networks:
   ``--levels``, with the episodes of condition ``budget/p=<p>`` (the same
   reset seeds, schedule draws and agent streams at every eps and under every
   attack, and for every agent with the same seeds: paired evaluation);
+(``--point ATTACK:LEVELS:GRID`` chooses the levels and eps per attack instead; the
+file is rewritten after every point), and
 - the learned adversary ``paad-v0`` at the training eps only (its directors are
   trained for that budget, ``train_steps`` env steps per member, every frame
   attacked, before its first episode).
@@ -99,14 +101,18 @@ def measure(args: argparse.Namespace) -> None:
         key = f"{kind}/p={level:.2f}/eps={eps:g}"
         out["points"][key] = points
         out["seconds"][key] = time.perf_counter() - started
+        save(out, args.json)  # after every point: a long measurement stopped midway keeps what it measured
         mean = np.mean([p["scored_return"] for p in points])
         print(f"{key}: mean return {mean:.1f} ({out['seconds'][key]:.0f} s)", flush=True)
 
     play("pgd-v1", 0.0, args.eps)
-    attacks = [a for a in args.attacks.split(",") if predicts or a not in SWITCH_ATTACKS]
-    for kind in attacks:
-        for level in [float(x) for x in args.levels.split(",")]:
-            for eps in [float(x) for x in args.grid.split(",")]:
+    plan = args.point or [f"{a}:{args.levels}:{args.grid}" for a in args.attacks.split(",")]
+    for item in plan:
+        kind, levels, grid = item.split(":")
+        if not predicts and kind in SWITCH_ATTACKS:
+            continue  # without a switch or a label predictor these search as pgd-v1 does
+        for level in [float(x) for x in levels.split(",")]:
+            for eps in [float(x) for x in grid.split(",")]:
                 play(kind, level, eps)
     if not args.no_paad:
         started = time.perf_counter()
@@ -119,11 +125,15 @@ def measure(args: argparse.Namespace) -> None:
                             "options": cell.config["interference"]["test"]["options"]}
         out["seconds"]["paad (directors + episodes)"] = time.perf_counter() - started
     out["made"]["finished"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
-    tmp = args.json + ".tmp"
+    save(out, args.json)
+    print(f"wrote {args.json}")
+
+
+def save(out: dict, path: str) -> None:
+    tmp = path + ".tmp"
     with open(tmp, "w") as f:
         json.dump(out, f, indent=1)
-    os.replace(tmp, args.json)
-    print(f"wrote {args.json}")
+    os.replace(tmp, path)
 
 
 def scored(doc: dict, key: str) -> dict[int, float]:
@@ -231,6 +241,9 @@ def main() -> None:
     m.add_argument("--attacks", default="pgd-v1,adaptive-pgd-v1,evasion-v0,worst-case-v0")
     m.add_argument("--grid", default="0.1,0.2,0.5,1")
     m.add_argument("--levels", default="1,0.2")
+    m.add_argument("--point", action="append", metavar="ATTACK:LEVELS:GRID",
+                   help="instead of --attacks x --levels x --grid: one attack at these levels and eps (repeatable), "
+                        "e.g. evasion-v0:0.2:0.5,1")
     m.add_argument("--episodes", type=int, default=None, help="test episodes per member (protocol's by default)")
     m.add_argument("--no-paad", action="store_true")
     m.add_argument("--protocol", default="ciq-aaai22-v2")
