@@ -1,7 +1,7 @@
 """Every ``resilbench`` example in the README and in ``resilbench --help`` runs as written.
 
 The default suite runs them in order in one fresh directory, with the seconds-long
-``smoke-v2`` protocol in place of the default ``ciq-aaai22-v2`` (so the
+``smoke-v2`` protocol in place of the default ``ciq-aaai22-v3`` (so the
 leaderboard they build is ``smoke-v2``'s); the slow test runs them verbatim, as
 a new user would.
 """
@@ -48,7 +48,7 @@ def help_commands() -> list[list[str]]:
 def _smoke(args: list[str]) -> list[str]:
     if args[0] == "run":
         return [*args, "--protocol", "smoke-v2", "--quiet"]
-    return [a.replace("ciq-aaai22-v2", "smoke-v2") for a in args]
+    return [a.replace("ciq-aaai22-v3", "smoke-v2") for a in args]
 
 
 def test_the_examples_were_found():

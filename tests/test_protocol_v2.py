@@ -108,10 +108,10 @@ def test_a_v2_run_end_to_end(tmp_path):
     assert curve == sorted(curve)
 
 
-def test_the_default_protocol_is_v2():
+def test_the_default_protocol_is_v3():
     from resilbench.harness.protocol import DEFAULT_PROTOCOL
 
-    assert DEFAULT_PROTOCOL == "ciq-aaai22-v2" and RunRequest().protocol_id == DEFAULT_PROTOCOL
+    assert DEFAULT_PROTOCOL == "ciq-aaai22-v3" and RunRequest().protocol_id == DEFAULT_PROTOCOL
     assert get_protocol(DEFAULT_PROTOCOL).default_seeds >= 10 and get_protocol(DEFAULT_PROTOCOL).leaderboard_min_seeds >= 10
 
 

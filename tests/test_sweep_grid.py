@@ -11,7 +11,7 @@ import pytest
 
 from resilbench.errors import ConfigError, UnknownIdError
 from resilbench.sweep import load_grid, parse_grid, shipped_grids
-from resilbench.sweep.costs import CostModel, schedule
+from resilbench.sweep.costs import CostModel, Estimate, schedule
 from resilbench.sweep.grid import option_text
 from resilbench.sweep.local_pool import LocalPool, Task
 from resilbench.sweep.plan import plan_cells
@@ -89,7 +89,7 @@ def test_every_shipped_grid_resolves_and_says_what_it_reproduces_and_what_it_cos
         g = load_grid(name)
         header = "\n".join(g.header)
         assert "Reproduces:" in header and "Wall time" in header, name
-        assert g.protocol_id == "ciq-aaai22-v2", name
+        assert g.protocol_id == "ciq-aaai22-v3", name
         assert plan_cells(g, str(tmp_path)), name
 
 
@@ -119,6 +119,11 @@ def test_estimates_come_from_measured_cells_and_are_scheduled_longest_first():
     assert calibrated.cell("v2", "e", "b", 40).basis == "scaled from v1"
     assert calibrated.cell("v2", "e", "a", 40).basis == "no measurement"  # a calibration cell is no estimate
     assert model.cell("v2", "other-env", "a", 40).seconds is None
+    # a protocol that differs in its attack budgets only costs what its twin costs
+    twins = CostModel([{"protocol": "ciq-aaai22-v2", "env": "e", "agent": "a", "runs": 4, "seeds": 10,
+                        "wall_s": 400.0}])
+    assert twins.cell("ciq-aaai22-v3", "e", "a", 20) == Estimate(200.0, "as ciq-aaai22-v2, measured")
+    assert twins.cell("ciq-aaai22-v1", "e", "a", 20).basis == "no measurement", "v1 trains and tests otherwise"
     assert schedule([5, 4, 3], 2) == 7 and schedule([2, 2, 2, 2], 2) == 4 and schedule([], 2) == 0
 
 

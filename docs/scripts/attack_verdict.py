@@ -191,6 +191,21 @@ def report(args: argparse.Namespace) -> None:
             est = mean_interval([mine[s] - theirs[s] for s in shared], method="bootstrap", seed=0)
             cells.append(f"{est.value:+.1f} [{est.low:+.1f}, {est.high:+.1f}] (n={len(shared)})")
         print(f"| {key} | " + " | ".join(cells) + " |")
+    print("\n| attack / level / eps | " + " | ".join(f"{label}: clean - attacked [95% CI], share of clean"
+                                                for label, _ in docs) + " |")
+    print("|---|" + "---|" * len(docs))
+    for key in keys:
+        cells = []
+        for _, doc in docs:
+            clean_key = next((k for k in doc["points"] if "/p=0.00/" in k), None)
+            if key not in doc["points"] or clean_key is None or key == clean_key:
+                cells.append("-")
+                continue
+            clean, attacked = scored(doc, clean_key), scored(doc, key)
+            est = mean_interval([clean[s] - attacked[s] for s in clean], method="bootstrap", seed=0)
+            share = est.value / np.mean(list(clean.values()))
+            cells.append(f"{est.value:+.1f} [{est.low:+.1f}, {est.high:+.1f}], {100 * share:.0f}%")
+        print(f"| {key} | " + " | ".join(cells) + " |")
     if args.svg:
         draw(docs, args.svg)
 

@@ -98,10 +98,34 @@ class Protocol:
     refute_simulations: int = 10
     #: the label predictor's recall, false-positive rate and balanced accuracy, and AC-Rate on interfered steps
     detection: bool = False
+    #: the default ``eps`` of the gradient attacks per env id, in each attack's own units (calibrated stds for
+    #: vector states), chosen from measurements so that an undefended DQN loses a clear share of its return at the
+    #: protocol's training level (docs/interference.md); below the run's ``-i eps``, above the env's defaults.
+    #: Envs not listed keep the attack's own default.
+    attack_eps: dict[str, float] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready (tuples become lists), so it compares equal to what results.json holds."""
-        return json.loads(json.dumps(asdict(self)))
+        """JSON-ready (tuples become lists), so it compares equal to what results.json holds.
+
+        ``attack_eps`` came with ciq-aaai22-v3; a protocol without budgets leaves it out, so the records of the
+        older protocols are what they always were.
+        """
+        out = json.loads(json.dumps(asdict(self)))
+        if not out["attack_eps"]:
+            del out["attack_eps"]
+        return out
+
+    def attack_options(self, env_id: str, interference: Any, options: dict[str, Any]) -> dict[str, Any]:
+        """``options`` with this protocol's budget for ``env_id`` as ``eps`` where a gradient attack takes one.
+
+        ``interference`` is the type's spec; an explicit ``eps`` in ``options`` always wins.
+        """
+        eps = self.attack_eps.get(env_id)
+        if eps is None or "eps" in options or not getattr(interference, "needs_gradients", False):
+            return options
+        if "eps" not in interference.load().param_names():
+            return options
+        return {"eps": eps} | options
 
 
 def _levels(*levels: float) -> tuple[TestCondition, ...]:
@@ -152,6 +176,17 @@ CIQ_AAAI22_V2 = dataclasses.replace(
     **_METRICS_V2,
 )
 
+#: ciq-aaai22-v2 with gradient attacks at budgets that matter: eps chosen per env from measurements
+#: (docs/interference.md, "Default budgets"); an env without a measurement keeps each attack's own default
+CIQ_AAAI22_V3 = dataclasses.replace(
+    CIQ_AAAI22_V2,
+    id="ciq-aaai22-v3",
+    description="ciq-aaai22-v2 with measured attack budgets: the gradient attacks' default eps per env, chosen so "
+    "that an undefended DQN loses a clear share of its return at p = 0.2 (CartPole-v0: 1 calibrated std); envs "
+    "not yet measured keep the attacks' own default.",
+    attack_eps={"cartpole-v0": 1.0},
+)
+
 #: ciq-aaai22-v2 without the early stop: every learner trains for the whole budget
 CIQ_FIXED_BUDGET_V1 = dataclasses.replace(
     CIQ_AAAI22_V2,
@@ -191,9 +226,15 @@ SMOKE_V2 = dataclasses.replace(SMOKE_V1, id="smoke-v2", description="smoke-v1 un
                                **_METRICS_V2 | {"refute_simulations": 1})
 
 #: the protocol ``resilbench run`` and the leaderboards use unless told otherwise (docs/protocol.md says why)
-DEFAULT_PROTOCOL = CIQ_AAAI22_V2.id
+DEFAULT_PROTOCOL = CIQ_AAAI22_V3.id
 
-PROTOCOLS: dict[str, Protocol] = {p.id: p for p in (CIQ_AAAI22_V1, CIQ_AAAI22_V2, CIQ_FIXED_BUDGET_V1, SMOKE_V1, SMOKE_V2)}
+PROTOCOLS: dict[str, Protocol] = {p.id: p for p in (CIQ_AAAI22_V1, CIQ_AAAI22_V2, CIQ_AAAI22_V3, CIQ_FIXED_BUDGET_V1,
+                                                    SMOKE_V1, SMOKE_V2)}
+
+
+def same_budgets(a: Protocol, b: Protocol) -> bool:
+    """Whether ``a`` and ``b`` differ in their attack budgets at most: the same training, test and metric work."""
+    return dataclasses.replace(a, id=b.id, description=b.description, attack_eps=b.attack_eps) == b
 
 
 def get_protocol(protocol_id: str) -> Protocol:

@@ -110,8 +110,10 @@ def resolve(request: RunRequest) -> Resolved:
     checks.check_agent(agent_config, env, frame_space, n_seeds, checks.training_transitions(protocol, env, env_options))
     interference_options = {k: parse_value(v) for k, v in request.interference_options.items()}
     checks.protocol_owned_options(interference_options)
-    train_options = interference_params(train_intf, env, interference_options, frame_space)
-    test_options = interference_params(test_intf, env, interference_options, frame_space)
+    train_options = interference_params(train_intf, env, protocol.attack_options(env.id, train_intf,
+                                                                                 interference_options), frame_space)
+    test_options = interference_params(test_intf, env, protocol.attack_options(env.id, test_intf,
+                                                                               interference_options), frame_space)
     config = {
         "protocol_id": protocol.id,
         "env": {"id": env.id, "options": dict(request.env_options), "spec": numbers_spec(env)},

@@ -21,6 +21,9 @@ A cell's estimate is its seed runs still to do times a cost per seed run
 - ``scaled from <protocol>``: the same env and agent under another protocol, times the
   ratio of the two protocols' costs: over calibration cells (the same cell measured under
   both, side by side) where there are some, else over the agents measured under both;
+- ``as <protocol>, <basis>``: any of the three above under a protocol that differs from this one
+  in its attack budgets only (``ciq-aaai22-v3`` and ``v2``: the same training, test and metric
+  work; a gradient-attack cell's episodes, and so its cost, can differ somewhat);
 - ``throughput vs <agent>``: the cost (by one of the bases above) of the agent whose
   training throughput (env steps per second of a batched model, from ``benchmarks/``,
   the shipped file's ``throughput`` table) is nearest, times the ratio of the two
@@ -54,7 +57,8 @@ SHIPPED = Path(__file__).resolve().parent.parent / "grids" / "costs.json"
 @dataclass(frozen=True)
 class Estimate:
     seconds: float | None
-    #: "history", "measured", "scaled from ciq-aaai22-v1", "throughput vs ciq-v0", "other agents", "no measurement"
+    #: "history", "measured", "as ciq-aaai22-v2", "scaled from ciq-aaai22-v1", "throughput vs ciq-v0",
+    #: "other agents", "no measurement"
     basis: str
 
 
@@ -99,6 +103,17 @@ class CostModel:
         return Estimate(None, "no measurement")
 
     def _direct(self, protocol: str, env: str, agent: str) -> Estimate | None:
+        """From this agent's own measurements: under this protocol or one with the same budgets, or scaled."""
+        own = self._own(protocol, env, agent)
+        if own is not None:
+            return own
+        for twin in _twins(protocol):
+            found = self._own(twin, env, agent)
+            if found is not None:
+                return Estimate(found.seconds, f"as {twin}, {found.basis}")
+        return None
+
+    def _own(self, protocol: str, env: str, agent: str) -> Estimate | None:
         """From this agent's own measurements: under this protocol, or under another one, scaled."""
         for table, basis in ((self.history, "history"), (self.measured, "measured")):
             if (protocol, env, agent) in table:
@@ -129,6 +144,14 @@ class CostModel:
     def cell(self, protocol: str, env: str, agent: str, seed_runs: int) -> Estimate:
         rate = self.per_seed_run(protocol, env, agent)
         return Estimate(None if rate.seconds is None else rate.seconds * seed_runs, rate.basis)
+
+
+def _twins(protocol: str) -> list[str]:
+    """The known protocols that differ from ``protocol`` in their attack budgets only."""
+    from resilbench.harness.protocol import PROTOCOLS, same_budgets
+
+    mine = PROTOCOLS.get(protocol)
+    return [] if mine is None else [p for p, other in PROTOCOLS.items() if p != protocol and same_budgets(mine, other)]
 
 
 def record(cell_shape: dict[str, Any], wall_s: float, state_dir: str | Path, cpu_s: float | None = None) -> None:
