@@ -8,14 +8,16 @@ those networks:
 
 - clean (p = 0);
 - for every attack of ``--attacks``, every eps of ``--grid`` and every level of
-  ``--levels``, with the episodes of condition ``budget/p=<p>`` (the same
+  ``--levels`` (or, with ``--point ATTACK:LEVELS:GRID``, the levels and eps
+  given per attack), with the episodes of condition ``budget/p=<p>``: the same
   reset seeds, schedule draws and agent streams at every eps and under every
-  attack, and for every agent with the same seeds: paired evaluation);
-(``--point ATTACK:LEVELS:GRID`` chooses the levels and eps per attack instead; the
-file is rewritten after every point), and
+  attack, and for every agent with the same seeds (paired evaluation);
 - the learned adversary ``paad-v0`` at the training eps only (its directors are
   trained for that budget, ``train_steps`` env steps per member, every frame
   attacked, before its first episode).
+
+The file is rewritten after every point, so a measurement stopped midway keeps
+what it measured.
 
 Each point keeps, per member, the mean return, AC-Rate, and the label
 predictor's recall and false-positive rate (``harness/budget.py``'s
