@@ -32,6 +32,8 @@ draws the curves as an SVG.
 
     python docs/scripts/attack_verdict.py measure --agent ciq --json ciq.json
     python docs/scripts/attack_verdict.py report ciq=ciq.json dqn=dqn.json matched=matched.json --svg curves.svg
+
+(``ciq=a.json+b.json`` joins measurements of the same trained members made by separate processes.)
 """
 
 from __future__ import annotations
@@ -138,6 +140,29 @@ def save(out: dict, path: str) -> None:
     os.replace(tmp, path)
 
 
+def load(paths: str) -> dict:
+    """One measurement, or several of the same agent and seeds joined (``a.json+b.json``): their points together.
+
+    Joining is refused unless the files trained the same members (the same agent, seeds, protocol, training
+    interference and eps, and the same training outcome per seed) and agree on every point both measured.
+    """
+    docs = []
+    for path in paths.split("+"):
+        with open(path) as handle:
+            docs.append(json.load(handle))
+    first = docs[0]
+    same = ("agent", "seeds", "training")
+    for other in docs[1:]:
+        mine = {k: first[k] for k in same} | {k: first["args"][k] for k in ("train", "eps", "protocol", "env")}
+        theirs = {k: other[k] for k in same} | {k: other["args"][k] for k in ("train", "eps", "protocol", "env")}
+        if mine != theirs:
+            raise SystemExit(f"{paths}: the files did not train the same members")
+        if any(first["points"][k] != other["points"][k] for k in set(first["points"]) & set(other["points"])):
+            raise SystemExit(f"{paths}: a point both files measured differs between them")
+        first = first | {"points": first["points"] | other["points"]}
+    return first
+
+
 def scored(doc: dict, key: str) -> dict[int, float]:
     return {s: p["scored_return"] for s, p in zip(doc["seeds"], doc["points"][key], strict=True)}
 
@@ -155,11 +180,7 @@ def pct(value: float | None) -> str:
 def report(args: argparse.Namespace) -> None:
     from resilbench.metrics.intervals import mean_interval
 
-    docs = []
-    for spec in args.files:
-        label, _, path = spec.partition("=")
-        with open(path) as handle:
-            docs.append((label, json.load(handle)))
+    docs = [(spec.partition("=")[0], load(spec.partition("=")[2])) for spec in args.files]
     keys = list(dict.fromkeys(k for _, d in docs for k in d["points"]))
     print("| attack / level / eps | " + " | ".join(f"{label}: return [95% CI], AC-Rate, recall, FPR"
                                                 for label, _ in docs) + " |")
@@ -266,7 +287,7 @@ def main() -> None:
     m.add_argument("--protocol", default="ciq-aaai22-v2")
     m.add_argument("--json", required=True)
     r = sub.add_parser("report")
-    r.add_argument("files", nargs="+", metavar="LABEL=JSON")
+    r.add_argument("files", nargs="+", metavar="LABEL=JSON[+JSON...]")
     r.add_argument("--svg", default=None)
     args = parser.parse_args()
     measure(args) if args.command == "measure" else report(args)
