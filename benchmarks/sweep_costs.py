@@ -20,6 +20,9 @@ Four kinds of input, each entry keeping where it came from:
 - ``--throughput``: a ``python -m benchmarks.run --parts throughput`` result; each agent's
   env steps per second at its largest batched seed count.
 
+``--base FILE`` starts from the cells and rows of an existing ``costs.json`` (whose inputs
+may be gone) and adds the inputs' to them.
+
 The benchmark results name agents bare (``dqn``). A bare name is written as the ``-v0``
 id where one is registered: the benchmark results here predate every ``-v1`` agent (the
 first were registered on 2026-12-17, in 87d6e4b), so ``per`` then meant ``per-v0``, not
@@ -113,15 +116,20 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--calibration", type=Path, action="append", default=[])
     parser.add_argument("--calibration-note", action="append", default=[])
     parser.add_argument("--throughput", type=Path, action="append", default=[])
+    parser.add_argument("--base", type=Path, default=None,
+                        help="keep this costs.json's cells and rows, and add the inputs' (an input whose folder is "
+                             "gone stays measured)")
     parser.add_argument("-o", "--out", type=Path, default=ROOT / "resilbench" / "grids" / "costs.json")
     args = parser.parse_args(argv)
     if len(args.sweep_note) != len(args.sweep) or len(args.calibration_note) != len(args.calibration):
         parser.error("give one --sweep-note per --sweep and one --calibration-note per --calibration")
-    cells = [c for path in args.benchmark_grid for c in benchmark_grid_cells(path)]
+    base = json.loads(args.base.read_text()) if args.base is not None else {}
+    cells = list(base.get("cells", []))
+    cells += [c for path in args.benchmark_grid for c in benchmark_grid_cells(path)]
     cells += [c for folder, note in zip(args.sweep, args.sweep_note, strict=True) for c in sweep_cells(folder, note)]
     cells += [c for folder, note in zip(args.calibration, args.calibration_note, strict=True)
               for c in sweep_cells(folder, note, calibration=True)]
-    rows = [r for path in args.throughput for r in throughput_rows(path)]
+    rows = list(base.get("throughput", [])) + [r for path in args.throughput for r in throughput_rows(path)]
     document = {
         "about": "Measured cell costs for resilbench sweep's estimates (resilbench/sweep/costs.py), "
                  "made by python -m benchmarks.sweep_costs; every entry says where it was measured.",
