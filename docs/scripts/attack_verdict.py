@@ -27,8 +27,9 @@ failed is scored at the env's minimum return (the v2 rule).
 ``report`` prints, from several ``measure`` files, the mean return over seeds
 with a 95% percentile bootstrap interval per agent, attack, level and eps, the
 paired differences between the first agent and each other one (per seed,
-shared seeds only) with bootstrap intervals, detection recall and FPR, and
-draws the curves as an SVG.
+shared seeds only) with bootstrap intervals, detection recall and FPR, each
+agent's loss from its clean return, each attack's difference from ``pgd-v1``
+at the same level and eps on the same members, and draws the curves as an SVG.
 
     python docs/scripts/attack_verdict.py measure --agent ciq --json ciq.json
     python docs/scripts/attack_verdict.py report ciq=ciq.json dqn=dqn.json matched=matched.json --svg curves.svg
@@ -229,6 +230,23 @@ def report(args: argparse.Namespace) -> None:
             share = est.value / np.mean(list(clean.values()))
             cells.append(f"{est.value:+.1f} [{est.low:+.1f}, {est.high:+.1f}], {100 * share:.0f}%")
         print(f"| {key} | " + " | ".join(cells) + " |")
+    print("\n| attack / level / eps | " + " | ".join(f"{label}: attack - pgd-v1 [95% CI], seeds lower"
+                                                for label, _ in docs) + " |")
+    print("|---|" + "---|" * len(docs))
+    for key in keys:
+        if key.startswith("pgd-v1/"):
+            continue
+        cells = []
+        for _, doc in docs:
+            pgd_key = "pgd-v1/" + key.split("/", 1)[1]
+            if key not in doc["points"] or pgd_key not in doc["points"]:
+                cells.append("-")
+                continue
+            mine, pgd = scored(doc, key), scored(doc, pgd_key)
+            diffs = [mine[s] - pgd[s] for s in mine]
+            est = mean_interval(diffs, method="bootstrap", seed=0)
+            cells.append(f"{est.value:+.1f} [{est.low:+.1f}, {est.high:+.1f}], {sum(d < 0 for d in diffs)}/{len(diffs)}")
+        print(f"| {key} | " + " | ".join(cells) + " |")
     if args.svg:
         draw(docs, args.svg)
 
@@ -243,18 +261,21 @@ def draw(docs: list[tuple[str, dict]], path: str) -> None:
 
     levels = sorted({k.split("/")[1] for _, d in docs for k in d["points"] if k.split("/")[1] != "p=0.00"},
                     reverse=True)
+    series = [(label, kind) for label, doc in docs
+              for kind in dict.fromkeys(key.split("/")[0] for key in doc["points"]) if kind != "paad-v0"]
+    colours = {s: f"C{i}" for i, s in enumerate(series)}  # one colour per agent and attack in every panel
     fig, axes = plt.subplots(1, len(levels), figsize=(5.5 * len(levels), 3.8), sharey=True)
     for ax, level in zip(np.atleast_1d(axes), levels, strict=True):
         for label, doc in docs:
-            kinds = [k for k in dict.fromkeys(key.split("/")[0] for key in doc["points"]) if k != "paad-v0"]
-            for kind in kinds:
+            for kind in [k for (lab, k) in series if lab == label]:
                 keys = [k for k in doc["points"] if k.startswith(f"{kind}/{level}/")]
                 if not keys:
                     continue
                 eps = [float(k.rsplit("=", 1)[1]) for k in keys]
                 est = [mean_interval(list(scored(doc, k).values()), method="bootstrap", seed=0) for k in keys]
-                line, = ax.plot(eps, [e.value for e in est], marker="o", label=f"{label}, {kind}")
-                ax.fill_between(eps, [e.low for e in est], [e.high for e in est], alpha=0.15, color=line.get_color())
+                colour = colours[label, kind]
+                ax.plot(eps, [e.value for e in est], marker="o", label=f"{label}, {kind}", color=colour)
+                ax.fill_between(eps, [e.low for e in est], [e.high for e in est], alpha=0.15, color=colour)
         ax.set_xscale("log")
         ax.set_xlabel("eps (calibrated std per dimension)")
         ax.set_title(f"CartPole-v0, {level} of steps attacked")
