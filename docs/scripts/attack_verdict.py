@@ -178,75 +178,65 @@ def pct(value: float | None) -> str:
     return "-" if value is None else f"{100 * value:.0f}%"
 
 
-def report(args: argparse.Namespace) -> None:
+def interval(values: list[float], signed: bool = False) -> str:
     from resilbench.metrics.intervals import mean_interval
 
+    est = mean_interval(values, method="bootstrap", seed=0)
+    f = "+.1f" if signed else ".1f"
+    return f"{est.value:{f}} [{est.low:{f}}, {est.high:{f}}]"
+
+
+def returns_cell(doc: dict, key: str, _base: dict) -> str | None:
+    if key not in doc["points"]:
+        return None
+    return (f"{interval(list(scored(doc, key).values()))}, {pct(mean_of(doc, key, 'ac_rate'))}, "
+            f"{pct(mean_of(doc, key, 'label_recall'))}, {pct(mean_of(doc, key, 'label_false_positive_rate'))}")
+
+
+def versus_cell(doc: dict, key: str, base: dict) -> str | None:
+    """The first agent minus this one, per shared seed; an agent without the attack is scored by its pgd-v1."""
+    other_key = key if key in doc["points"] else "pgd-v1/" + key.split("/", 1)[1]
+    if key not in base["points"] or other_key not in doc["points"]:
+        return None
+    mine, theirs = scored(base, key), scored(doc, other_key)
+    shared = sorted(set(mine) & set(theirs))
+    return f"{interval([mine[s] - theirs[s] for s in shared], signed=True)} (n={len(shared)})"
+
+
+def loss_cell(doc: dict, key: str, _base: dict) -> str | None:
+    clean_key = next((k for k in doc["points"] if "/p=0.00/" in k), None)
+    if key not in doc["points"] or clean_key is None or key == clean_key:
+        return None
+    clean, attacked = scored(doc, clean_key), scored(doc, key)
+    drops = [clean[s] - attacked[s] for s in clean]
+    return f"{interval(drops, signed=True)}, {100 * np.mean(drops) / np.mean(list(clean.values())):.0f}%"
+
+
+def beyond_pgd_cell(doc: dict, key: str, _base: dict) -> str | None:
+    pgd_key = "pgd-v1/" + key.split("/", 1)[1]
+    if key.startswith("pgd-v1/") or key not in doc["points"] or pgd_key not in doc["points"]:
+        return None
+    mine, pgd = scored(doc, key), scored(doc, pgd_key)
+    diffs = [mine[s] - pgd[s] for s in mine]
+    return f"{interval(diffs, signed=True)}, {sum(d < 0 for d in diffs)}/{len(diffs)}"
+
+
+def report(args: argparse.Namespace) -> None:
     docs = [(spec.partition("=")[0], load(spec.partition("=")[2])) for spec in args.files]
     keys = list(dict.fromkeys(k for _, d in docs for k in d["points"]))
-    print("| attack / level / eps | " + " | ".join(f"{label}: return [95% CI], AC-Rate, recall, FPR"
-                                                for label, _ in docs) + " |")
-    print("|---|" + "---|" * len(docs))
-    for key in keys:
-        cells = []
-        for _, doc in docs:
-            if key not in doc["points"]:
-                cells.append("-")
-                continue
-            est = mean_interval(list(scored(doc, key).values()), method="bootstrap", seed=0)
-            cells.append(f"{est.value:.1f} [{est.low:.1f}, {est.high:.1f}], {pct(mean_of(doc, key, 'ac_rate'))}, "
-                         f"{pct(mean_of(doc, key, 'label_recall'))}, "
-                         f"{pct(mean_of(doc, key, 'label_false_positive_rate'))}")
-        print(f"| {key} | " + " | ".join(cells) + " |")
-    base_label, base = docs[0]
-    print(f"\n| attack / level / eps | " + " | ".join(f"{base_label} - {label} [95% CI]" for label, _ in docs[1:])
-          + " |")
-    print("|---|" + "---|" * (len(docs) - 1))
-    for key in keys:
-        if key not in base["points"]:
-            continue
-        cells = []
-        for _, doc in docs[1:]:
-            other_key = key if key in doc["points"] else key.replace(key.split("/")[0], "pgd-v1", 1)
-            if other_key not in doc["points"]:
-                cells.append("-")
-                continue
-            mine, theirs = scored(base, key), scored(doc, other_key)
-            shared = sorted(set(mine) & set(theirs))
-            est = mean_interval([mine[s] - theirs[s] for s in shared], method="bootstrap", seed=0)
-            cells.append(f"{est.value:+.1f} [{est.low:+.1f}, {est.high:+.1f}] (n={len(shared)})")
-        print(f"| {key} | " + " | ".join(cells) + " |")
-    print("\n| attack / level / eps | " + " | ".join(f"{label}: clean - attacked [95% CI], share of clean"
-                                                for label, _ in docs) + " |")
-    print("|---|" + "---|" * len(docs))
-    for key in keys:
-        cells = []
-        for _, doc in docs:
-            clean_key = next((k for k in doc["points"] if "/p=0.00/" in k), None)
-            if key not in doc["points"] or clean_key is None or key == clean_key:
-                cells.append("-")
-                continue
-            clean, attacked = scored(doc, clean_key), scored(doc, key)
-            est = mean_interval([clean[s] - attacked[s] for s in clean], method="bootstrap", seed=0)
-            share = est.value / np.mean(list(clean.values()))
-            cells.append(f"{est.value:+.1f} [{est.low:+.1f}, {est.high:+.1f}], {100 * share:.0f}%")
-        print(f"| {key} | " + " | ".join(cells) + " |")
-    print("\n| attack / level / eps | " + " | ".join(f"{label}: attack - pgd-v1 [95% CI], seeds lower"
-                                                for label, _ in docs) + " |")
-    print("|---|" + "---|" * len(docs))
-    for key in keys:
-        if key.startswith("pgd-v1/"):
-            continue
-        cells = []
-        for _, doc in docs:
-            pgd_key = "pgd-v1/" + key.split("/", 1)[1]
-            if key not in doc["points"] or pgd_key not in doc["points"]:
-                cells.append("-")
-                continue
-            mine, pgd = scored(doc, key), scored(doc, pgd_key)
-            diffs = [mine[s] - pgd[s] for s in mine]
-            est = mean_interval(diffs, method="bootstrap", seed=0)
-            cells.append(f"{est.value:+.1f} [{est.low:+.1f}, {est.high:+.1f}], {sum(d < 0 for d in diffs)}/{len(diffs)}")
-        print(f"| {key} | " + " | ".join(cells) + " |")
+    (base_label, base), others = docs[0], docs[1:]
+    tables = [
+        (docs, returns_cell, "{}: return [95% CI], AC-Rate, recall, FPR", lambda key: True),
+        (others, versus_cell, f"{base_label} - {{}} [95% CI]", lambda key: key in base["points"]),
+        (docs, loss_cell, "{}: clean - attacked [95% CI], share of clean", lambda key: True),
+        (docs, beyond_pgd_cell, "{}: attack - pgd-v1 [95% CI], seeds lower", lambda key: not key.startswith("pgd-v1/")),
+    ]
+    for n, (columns, cell, title, shown) in enumerate(tables):
+        print(("\n" if n else "") + "| attack / level / eps | "
+              + " | ".join(title.format(label) for label, _ in columns) + " |")
+        print("|---|" + "---|" * len(columns))
+        for key in filter(shown, keys):
+            print(f"| {key} | " + " | ".join(cell(doc, key, base) or "-" for _, doc in columns) + " |")
     if args.svg:
         draw(docs, args.svg)
 
