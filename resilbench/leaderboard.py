@@ -48,7 +48,7 @@ def _result_files(paths: list[str]) -> list[Path]:
     for raw in paths:
         path = Path(raw)
         if path.is_dir():
-            files.extend(sorted(path.rglob("results.json")))
+            files.extend(sorted([*path.rglob("results.json"), *path.rglob("results.json.gz")]))
         elif path.exists():
             files.append(path)
         else:

@@ -87,15 +87,30 @@ MAX_JSON_BYTES = 64 * 2**20
 
 
 def read_json(path: str | Path, schema: str | None = None) -> dict[str, Any]:
-    """Read a JSON object from a file; one too big or too deep, or that does not parse (or validate), is a one-line error."""
+    """Read a JSON object from a file; one too big or too deep, or that does not parse (or validate), is a one-line error.
+
+    A name ending in ``.gz`` is read through gzip (how committed leaderboards keep their result files small),
+    and the bound applies to what it inflates to.
+    """
+    import gzip
+    import zlib
+
     path = Path(path)
+    too_big = f"is larger than any result file ({MAX_JSON_BYTES // 2**20} MiB at most)"
     try:
         size = path.stat().st_size
         if size > MAX_JSON_BYTES:
-            raise CorruptResultError(f"{path}: {size / 2**20:.0f} MiB is larger than any result file "
-                                     f"({MAX_JSON_BYTES // 2**20} MiB at most)")
-        document = json.loads(path.read_text())  # too deep a nesting raises RecursionError, caught here
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+            raise CorruptResultError(f"{path}: {size / 2**20:.0f} MiB {too_big}")
+        if path.name.endswith(".gz"):
+            with gzip.open(path, "rb") as handle:
+                data = handle.read(MAX_JSON_BYTES + 1)  # never more than the bound, however well it compresses
+            if len(data) > MAX_JSON_BYTES:
+                raise CorruptResultError(f"{path}: inflated, it {too_big}")
+            text = data.decode()
+        else:
+            text = path.read_text()
+        document = json.loads(text)  # too deep a nesting raises RecursionError, caught here
+    except (OSError, EOFError, zlib.error, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
         raise CorruptResultError(f"{path}: cannot read JSON ({shorten(str(exc))})") from None
     if not isinstance(document, dict):
         raise CorruptResultError(f"{path}: not a JSON object")
