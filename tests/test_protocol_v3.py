@@ -36,6 +36,17 @@ def test_v3_gives_every_gradient_attack_on_cartpole_its_budget(kind):
     assert v2.config["interference"]["train"]["options"]["eps"] is None, "v2 keeps the attack's own default (0.1 std)"
 
 
+def test_a_mixture_gives_the_budget_to_its_gradient_components():
+    """As -i eps=1 would: the FGSM part of CIQ-MI's mixture gets it, the Gaussian part takes no eps."""
+    v3 = _resolved("ciq-aaai22-v3", "mixture-v0")
+    explicit = _resolved("ciq-aaai22-v2", "mixture-v0", eps="1")
+    assert v3.config["interference"] == explicit.config["interference"]
+    assert v3.config["interference"] != _resolved("ciq-aaai22-v2", "mixture-v0").config["interference"]
+    no_eps = _resolved("ciq-aaai22-v3", "mixture-v0", components=["gaussian-v0", "blackout-v0"])
+    assert no_eps.config["interference"] == _resolved("ciq-aaai22-v2", "mixture-v0",
+                                                      components=["gaussian-v0", "blackout-v0"]).config["interference"]
+
+
 def test_under_v3_the_default_is_what_an_explicit_eps_gives():
     """Numbers under v3 are v2's with -i eps=1: the interference options are the same."""
     v3 = _resolved("ciq-aaai22-v3", "fgsm-v0", test="pgd-v1")

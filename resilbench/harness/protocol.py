@@ -115,18 +115,6 @@ class Protocol:
             del out["attack_eps"]
         return out
 
-    def attack_options(self, env_id: str, interference: Any, options: dict[str, Any]) -> dict[str, Any]:
-        """``options`` with this protocol's budget for ``env_id`` as ``eps`` where a gradient attack takes one.
-
-        ``interference`` is the type's spec; an explicit ``eps`` in ``options`` always wins.
-        """
-        eps = self.attack_eps.get(env_id)
-        if eps is None or "eps" in options or not getattr(interference, "needs_gradients", False):
-            return options
-        if "eps" not in interference.load().param_names():
-            return options
-        return {"eps": eps} | options
-
 
 def _levels(*levels: float) -> tuple[TestCondition, ...]:
     return tuple(TestCondition(name=f"p={p:.2f}", schedule="iid", level=p) for p in levels)

@@ -110,10 +110,10 @@ def resolve(request: RunRequest) -> Resolved:
     checks.check_agent(agent_config, env, frame_space, n_seeds, checks.training_transitions(protocol, env, env_options))
     interference_options = {k: parse_value(v) for k, v in request.interference_options.items()}
     checks.protocol_owned_options(interference_options)
-    train_options = interference_params(train_intf, env, protocol.attack_options(env.id, train_intf,
-                                                                                 interference_options), frame_space)
-    test_options = interference_params(test_intf, env, protocol.attack_options(env.id, test_intf,
-                                                                               interference_options), frame_space)
+    train_options = interference_params(train_intf, env, budgeted(protocol, env, train_intf, interference_options),
+                                        frame_space)
+    test_options = interference_params(test_intf, env, budgeted(protocol, env, test_intf, interference_options),
+                                       frame_space)
     config = {
         "protocol_id": protocol.id,
         "env": {"id": env.id, "options": dict(request.env_options), "spec": numbers_spec(env)},
@@ -171,6 +171,26 @@ def numbers_spec(env: EnvSpec) -> dict[str, Any]:
     spec = env.to_dict()
     spec.pop("vector_entry_point", None)
     return spec
+
+
+def budgeted(protocol: Protocol, env: EnvSpec, spec: InterferenceSpec, options: dict[str, Any]) -> dict[str, Any]:
+    """``options`` with the protocol's attack budget for ``env`` as ``eps``, where the gradient attack takes one.
+
+    A type takes it where an explicit ``-i eps`` would reach a part of it: its own ``eps``, or a mixture
+    component's. An explicit ``eps`` always wins; a type that takes none, or an env the protocol has no
+    budget for, keeps ``options`` as given.
+    """
+    from resilbench.interference.options import configure
+
+    eps = protocol.attack_eps.get(env.id)
+    if eps is None or "eps" in options or not spec.needs_gradients:
+        return options
+    candidate = {"eps": eps} | options
+    try:
+        configure(spec.id, level=None, options=candidate, defaults=env.interference_defaults)
+    except ConfigError:  # no part of this type has an eps (the same options without it are checked later)
+        return options
+    return candidate
 
 
 def interference_params(spec: InterferenceSpec, env: EnvSpec, options: dict[str, Any],
