@@ -47,6 +47,7 @@ import json
 import math
 from collections import defaultdict
 from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
 from statistics import mean
 from typing import Any
@@ -57,8 +58,8 @@ SHIPPED = Path(__file__).resolve().parent.parent / "grids" / "costs.json"
 @dataclass(frozen=True)
 class Estimate:
     seconds: float | None
-    #: "history", "measured", "as ciq-aaai22-v2", "scaled from ciq-aaai22-v1", "throughput vs ciq-v0",
-    #: "other agents", "no measurement"
+    #: "history", "measured", "scaled from ciq-aaai22-v1", "as ciq-aaai22-v2, <one of those>",
+    #: "throughput vs ciq-v0", "other agents", "no measurement"
     basis: str
 
 
@@ -146,12 +147,15 @@ class CostModel:
         return Estimate(None if rate.seconds is None else rate.seconds * seed_runs, rate.basis)
 
 
-def _twins(protocol: str) -> list[str]:
-    """The known protocols that differ from ``protocol`` in their attack budgets only."""
+@cache
+def _twins(protocol: str) -> tuple[str, ...]:
+    """The known protocols that differ from ``protocol`` in their attack budgets only (asked once per cell and
+    agent by the throughput basis, so computed once)."""
     from resilbench.harness.protocol import PROTOCOLS, same_budgets
 
     mine = PROTOCOLS.get(protocol)
-    return [] if mine is None else [p for p, other in PROTOCOLS.items() if p != protocol and same_budgets(mine, other)]
+    return () if mine is None else tuple(p for p, other in PROTOCOLS.items()
+                                         if p != protocol and same_budgets(mine, other))
 
 
 def record(cell_shape: dict[str, Any], wall_s: float, state_dir: str | Path, cpu_s: float | None = None) -> None:
