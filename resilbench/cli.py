@@ -297,16 +297,21 @@ def leaderboard_validate(paths: tuple[str, ...]) -> None:
 
 @leaderboard.command("verify")
 @click.argument("paths", nargs=-1, type=click.Path(exists=True))
-@click.option("--rerun", "k", type=int, required=True, metavar="K", help="How many seeds to run again, drawn at random.")
+@click.option("--rerun", "k", type=int, required=True, metavar="K",
+              help="How many seeds to run again, drawn at random (with --cheapest: how many entries).")
+@click.option("--cheapest", is_flag=True,
+              help="Draw K entries and run each one's cheapest seed again (the fewest training env steps).")
 @click.option("--seed", "draw_seed", type=int, default=0, show_default=True, help="Seed of the draw.")
 @click.option("--rtol", type=float, default=0.0, show_default=True,
               help="Relative tolerance for every number (0: exact, the same-machine check).")
 @click.option("--quiet", is_flag=True, help="No progress bars.")
-def leaderboard_verify(paths: tuple[str, ...], k: int, draw_seed: int, rtol: float, quiet: bool) -> None:
+def leaderboard_verify(paths: tuple[str, ...], k: int, cheapest: bool, draw_seed: int, rtol: float,
+                       quiet: bool) -> None:
     """Run K seeds of the leaderboards' entries again from their recorded requests and compare the numbers."""
     from resilbench.harness.verify import verify
 
-    checks = verify(list(paths) or ["leaderboards"], k, seed=draw_seed, rtol=rtol, progress=not quiet)
+    checks = verify(list(paths) or ["leaderboards"], k, seed=draw_seed, rtol=rtol, progress=not quiet,
+                    cheapest=cheapest)
     for check in checks:
         click.echo(str(check))
     failed = [c for c in checks if not c.ok]

@@ -149,6 +149,7 @@ def git_commit() -> str | None:
 
 
 def machine() -> dict[str, Any]:
+    """What ran a result: the CPU model and the instruction set torch's kernels use decide its last bits."""
     import numpy
     import torch
 
@@ -156,12 +157,26 @@ def machine() -> dict[str, Any]:
         "hostname_hash": hashlib.sha256(platform.node().encode()).hexdigest()[:12],
         "platform": platform.platform(),
         "processor": platform.machine(),
+        "cpu": cpu_model(),
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "cpu_count": os.cpu_count(),
         "python": platform.python_version(),
         "numpy": numpy.__version__,
         "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),
     }
+
+
+def cpu_model() -> str:
+    """The CPU's model name (Linux: ``/proc/cpuinfo``; elsewhere what :mod:`platform` says)."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 #: distributions whose versions shape numbers (simulators, numerics, the statistics)

@@ -13,6 +13,11 @@ compared with the one the entry summarises:
   machines even a last-bit difference in a float can flip a greedy action and
   change an episode completely, so a tolerance helps only for near misses; the
   line says whether the machine, the code or the library versions differ.
+
+With ``cheapest``, ``K`` *entries* are drawn instead, and each re-runs its
+cheapest seed: the one that trained for the fewest env steps (ties: the
+lowest seed). That is the check CI runs on every commit
+(``tests/test_leaderboard_reproduces.py``).
 """
 
 from __future__ import annotations
@@ -43,24 +48,25 @@ class Check:
         return f"{'ok' if self.ok else 'FAILED'}: {self.entry}, seed {self.seed}: {self.outcome}"
 
 
-def _candidates(paths: list[str]) -> list[tuple[Path, dict[str, Any], int]]:
+def _entries(paths: list[str]) -> list[tuple[Path, dict[str, Any]]]:
     from resilbench.leaderboard import leaderboard_files
 
-    out = []
-    for board_path in leaderboard_files(paths):
-        board = read_json(board_path, schema="leaderboard")
-        for entry in board["entries"]:
-            out.extend((board_path, entry, seed) for seed in entry["seeds"])
-    return out
+    return [(board_path, entry) for board_path in leaderboard_files(paths)
+            for entry in read_json(board_path, schema="leaderboard")["entries"]]
 
 
-def verify(paths: list[str], k: int, seed: int = 0, rtol: float = 0.0, progress: bool = False) -> list[Check]:
-    """Re-run ``k`` randomly chosen seeds of the entries in the leaderboards at ``paths``; one :class:`Check` each."""
+def verify(paths: list[str], k: int, seed: int = 0, rtol: float = 0.0, progress: bool = False,
+           cheapest: bool = False) -> list[Check]:
+    """Re-run ``k`` randomly chosen seeds of the entries in the leaderboards at ``paths``; one :class:`Check` each.
+
+    With ``cheapest``, ``k`` randomly chosen entries re-run their cheapest seed each (module docs).
+    """
     if k < 1:
         raise ResilbenchError(f"--rerun takes a number of seeds >= 1, got {k}")
     if not (rtol >= 0.0 and math.isfinite(rtol)):
         raise ResilbenchError(f"--rtol must be a finite number >= 0, got {rtol}")
-    candidates = _candidates(paths)
+    entries = _entries(paths)
+    candidates = entries if cheapest else [(b, e, s) for b, e in entries for s in e["seeds"]]
     if not candidates:
         raise ResilbenchError(f"no leaderboard entries under {', '.join(paths)}")
     rng = np.random.default_rng(seed)
@@ -68,8 +74,20 @@ def verify(paths: list[str], k: int, seed: int = 0, rtol: float = 0.0, progress:
     return [rerun(*candidates[i], rtol=rtol, progress=progress) for i in sorted(chosen)]
 
 
-def rerun(board_path: Path, entry: dict[str, Any], seed: int, rtol: float = 0.0, progress: bool = False) -> Check:
-    """Run ``seed`` of ``entry`` again from its result file's request; compare it with the recorded record."""
+def cheapest_seed(document: dict[str, Any]) -> int | None:
+    """The finished seed of a result document that trained for the fewest env steps (ties: the lowest seed)."""
+    finished = [r for r in document["runs"] if r["status"] == "ok" and r.get("train")]
+    if not finished:
+        return None
+    return min(finished, key=lambda r: (r["train"]["env_steps"], r["seed"]))["seed"]
+
+
+def rerun(board_path: Path, entry: dict[str, Any], seed: int | None = None, rtol: float = 0.0,
+          progress: bool = False) -> Check:
+    """Run ``seed`` of ``entry`` again from its result file's request; compare it with the recorded record.
+
+    ``seed=None`` re-runs the entry's :func:`cheapest_seed`.
+    """
     from resilbench.harness.request import RunRequest, resolve
     from resilbench.harness.run import run_benchmark
     from resilbench.results import machine
@@ -79,7 +97,11 @@ def rerun(board_path: Path, entry: dict[str, Any], seed: int, rtol: float = 0.0,
     try:
         document = read_json(source, schema="results")
     except CorruptResultError as exc:
-        return Check(name, seed, False, f"cannot read its result file: {exc}")
+        return Check(name, -1 if seed is None else seed, False, f"cannot read its result file: {exc}")
+    if seed is None:
+        seed = cheapest_seed(document)
+        if seed is None:
+            return Check(name, -1, False, "its result file has no finished seed")
     old = next((r for r in document["runs"] if r["seed"] == seed), None)
     if old is None or old["status"] != "ok":
         return Check(name, seed, False, "its result file has no finished record of this seed")
@@ -98,8 +120,8 @@ def rerun(board_path: Path, entry: dict[str, Any], seed: int, rtol: float = 0.0,
     if resolved.fingerprint["sha256"] != recorded_code:
         notes.append("other code than recorded")
     here, there = machine(), document["provenance"]["machine"]
-    if {k: here.get(k) for k in ("platform", "processor", "torch", "numpy")} != \
-            {k: there.get(k) for k in ("platform", "processor", "torch", "numpy")}:
+    compared = [k for k in ("platform", "processor", "cpu", "cpu_capability", "torch", "numpy") if k in there]
+    if any(here.get(k) != there[k] for k in compared):
         notes.append("another machine or library versions")
     note = f" ({'; '.join(notes)})" if notes else ""
     if record_digest(document["config_hash"], recorded_code, new) == old["digest"]:
