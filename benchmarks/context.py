@@ -12,19 +12,10 @@ from datetime import datetime, timezone
 from importlib import metadata
 from typing import Any
 
+from resilbench.results import cpu_model
+
 #: distributions whose versions change the numbers
 VERSIONED = ("resilbench", "torch", "numpy", "gymnasium", "stable-baselines3")
-
-
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def memory_gib() -> float | None:

@@ -16,7 +16,9 @@ Parts:
 - ``main-job``: wall time and peak memory of ``resilbench run`` with its defaults;
 - ``grid`` (``--grid``): every Agents-I agent x {gaussian, fgsm, blackout, frozen} x 10 seeds;
 - ``pixels`` (not a default part: about 25 minutes): pixel CartPole's renderers side by side, a profile of
-  its training step, and the full protocol cut to ``--pixel-fraction`` (``benchmarks/pixels.py``).
+  its training step, and the full protocol cut to ``--pixel-fraction`` (``benchmarks/pixels.py``);
+- ``scaling`` (not a default part: about 20 minutes): throughput and memory against seeds, frame-stack length
+  and image size, with a plot (``benchmarks/scaling.py``).
 
 Each target of the issue is checked and printed with its margin; see docs/performance.md.
 """
@@ -36,13 +38,13 @@ from typing import Any
 from benchmarks import context
 
 RESULTS_DIR = Path(__file__).resolve().parent / "results"
-PARTS = ("throughput", "profile", "attacks", "main-job", "grid", "pixels")
+PARTS = ("throughput", "profile", "attacks", "main-job", "grid", "pixels", "scaling")
 DEFAULT_PARTS = ("throughput", "profile", "attacks", "main-job")
 
-#: the issue's targets
-ONE_SEED_VS_SB3 = 2.0
-SIXTY_FOUR_SEEDS_VS_SB3 = 30.0
-GRID_MAX_S = 45 * 60
+#: issue #18's targets (issue #8's, met on 2026-12-13, were 2x, 30x and 45 minutes)
+ONE_SEED_VS_SB3 = 2.5
+SIXTY_FOUR_SEEDS_VS_SB3 = 40.0
+GRID_MAX_S = 20 * 60
 GRID_MAX_RSS_MB = 4 * 1024
 OUTSIDE_MAX_SHARE = 0.10
 
@@ -157,9 +159,19 @@ def part_pixels(args: argparse.Namespace) -> dict[str, Any]:
     return pixels.part(args)
 
 
+def part_scaling(args: argparse.Namespace) -> dict[str, Any]:
+    from benchmarks import scaling
+
+    result = scaling.part(args)
+    if args.scaling_plot is not None:
+        result["plot"] = str(scaling.plot(result, args.scaling_plot))
+        say(f"  plot: {result['plot']}")
+    return result
+
+
 RUNNERS: dict[str, Callable[[argparse.Namespace], dict[str, Any]]] = {
     "throughput": part_throughput, "profile": part_profile, "attacks": part_attacks,
-    "main-job": part_main_job, "grid": part_grid, "pixels": part_pixels,
+    "main-job": part_main_job, "grid": part_grid, "pixels": part_pixels, "scaling": part_scaling,
 }
 
 
@@ -276,6 +288,10 @@ def report(results: dict[str, Any]) -> str:
         from benchmarks import pixels
 
         out += pixels.report(results["pixels"], table)
+    if "scaling" in results:
+        from benchmarks import scaling
+
+        out += scaling.report(results["scaling"], table)
     if results["targets"]:
         if results["settings"]["quick"]:
             out += ["", "(--quick: tiny sizes, so these checks mean nothing)"]
@@ -326,6 +342,18 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--pixel-fraction", type=float, default=0.1, help="share of the protocol's training and test "
                    "episodes the pixel protocol runs play (0: skip them)")
     p.add_argument("--pixel-protocol", default="ciq-aaai22-v2", help="protocol of the pixel protocol runs")
+    p.add_argument("--scaling-axes", type=_list(str), default=["seeds", "frame-stack", "image-size"],
+                   help="axes of the scaling part")
+    p.add_argument("--scaling-seeds", type=_list(int), default=[1, 4, 16, 64, 256], help="seeds of the seeds axis")
+    p.add_argument("--scaling-frame-stacks", type=_list(int), default=[1, 2, 4, 8, 16], help="M of the frame-stack axis")
+    p.add_argument("--scaling-image-sizes", type=_list(int), default=[32, 48, 64, 84, 128],
+                   help="S of the image-size axis (S x S frames)")
+    p.add_argument("--scaling-steps", type=int, default=1000, help="env steps per seed of a CartPole scaling point")
+    p.add_argument("--scaling-warmup", type=int, default=300, help="steps left out of a CartPole scaling point's rate")
+    p.add_argument("--scaling-pixel-steps", type=int, default=200, help="env steps per seed of an image-size point "
+                   "(the first half left out, gradient steps from a quarter on)")
+    p.add_argument("--scaling-pixel-seeds", type=int, default=4, help="seeds (and envs) of an image-size point")
+    p.add_argument("--scaling-plot", type=Path, default=None, help="draw the scaling plot here (.svg or .png)")
     p.add_argument("--cprofile", action="store_true", help="also write a cProfile of each profiled run")
     p.add_argument("--work-dir", type=Path, default=None, help="where runs, logs and profiles go (default: a new temp dir)")
     p.add_argument("--out", type=Path, default=None, help=f"JSON file to write (default: {RESULTS_DIR.name}/<date>.json)")
@@ -334,6 +362,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         args.parts = list(DEFAULT_PARTS) + (["grid"] if args.grid else [])
     elif args.grid and "grid" not in args.parts:
         args.parts.append("grid")
+    from benchmarks.scaling import AXES
+
+    if unknown := sorted(set(args.scaling_axes) - set(AXES)):
+        p.error(f"unknown scaling axis(es) {', '.join(unknown)}; choose from {', '.join(AXES)}")
     unknown = sorted(set(args.parts) - set(PARTS))
     if unknown:
         p.error(f"unknown part(s) {', '.join(unknown)}; choose from {', '.join(PARTS)}")
@@ -344,6 +376,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         args.pixel_envs, args.pixel_render_frames, args.pixel_difference_steps = [2], 4, 3
         args.pixel_seeds, args.pixel_profile_steps, args.pixel_fraction = 1, 8, 0.0
         args.pixel_replay_steps = 20
+        args.scaling_seeds, args.scaling_frame_stacks, args.scaling_image_sizes = [1, 2], [1, 2], [32]
+        args.scaling_steps, args.scaling_warmup, args.scaling_pixel_steps, args.scaling_pixel_seeds = 120, 20, 8, 1
         if args.grid_agents == list(GRID_AGENTS):
             args.grid_agents, args.grid_types = ["dqn"], ["blackout"]
     return args
@@ -354,7 +388,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
     args = parse_args(argv)
     args.work_dir = new_work_dir(args.work_dir)
-    settings = {k: v for k, v in vars(args).items() if k not in ("work_dir", "out")}  # local paths: not results
+    settings = {k: v for k, v in vars(args).items() if k not in ("work_dir", "out", "scaling_plot")}  # local paths: not results
     results: dict[str, Any] = {"kind": "resilbench-benchmarks", "context": context.machine_context(), "settings": settings}
     say(f"work dir: {args.work_dir}")
     for part in PARTS:

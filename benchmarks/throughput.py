@@ -76,10 +76,12 @@ class Workload:
 
 def build_workload(agent_id: str, n_seeds: int, steps: int, *, interference: str | None = INTERFERENCE,
                    level: float = LEVEL, learning_starts: int = LEARNING_STARTS, env_id: str = ENV_ID,
-                   options: dict[str, Any] | None = None) -> Workload:
+                   options: dict[str, Any] | None = None, env_options: dict[str, Any] | None = None,
+                   frame_stack: int | None = None) -> Workload:
     """Agent ``agent_id`` with ``n_seeds`` members on ``env_id`` (CartPole-v0), as ``resilbench run`` builds them.
 
-    ``options`` are further agent options (``-o``), beside ``learning_starts``.
+    ``options`` are further agent options (``-o``), beside ``learning_starts``; ``env_options`` the env's
+    (``-e``); ``frame_stack`` replaces the env's number of stacked frames (``M``).
     """
     import gymnasium as gym
     import torch
@@ -91,10 +93,13 @@ def build_workload(agent_id: str, n_seeds: int, steps: int, *, interference: str
     torch.set_num_threads(1)  # what the harness sets: one thread is fastest for these small models
     spec = plugins.agents().get(agent_id)
     env_spec = plugins.envs().get(env_id)
+    if frame_stack is not None:
+        env_spec = dataclasses.replace(env_spec, frame_stack=frame_stack)
     seeds = list(range(n_seeds))
-    agent = make_agent(spec, env_spec, seeds, {"learning_starts": learning_starts, **(options or {})})
+    agent = make_agent(spec, env_spec, seeds, {"learning_starts": learning_starts, **(options or {})},
+                       env_options=env_options)
     env = make_vector_env(env_id, n_seeds, interference=interference, level=level, seeds=seeds,
-                          autoreset=gym.vector.AutoresetMode.SAME_STEP)
+                          autoreset=gym.vector.AutoresetMode.SAME_STEP, env_options=env_options)
     return Workload(agent, env, seeds, spec.uses_labels, env_spec.frame_stack, fixed_steps_protocol(steps))
 
 
@@ -119,14 +124,15 @@ def rates(started: float, clock: StepClock, ended: float, steps: int, n_seeds: i
 
 
 def harness_throughput(agent_id: str, n_seeds: int, steps: int, *, learning_starts: int = LEARNING_STARTS,
-                       warmup: int = WARMUP_STEPS) -> dict[str, Any]:
+                       warmup: int = WARMUP_STEPS, **workload: Any) -> dict[str, Any]:
     """Time ``steps`` lockstep env steps of training; return aggregate env-steps/s (all members).
 
     ``env_steps_per_s`` leaves out the first ``warmup`` steps: they pay one-time costs
     (the first touch of the replay's memory, torch's first calls) that a real run of
     tens of thousands of steps amortises; the whole-run rate is reported beside it.
+    ``workload`` goes to :func:`build_workload` (``env_id``, ``env_options``, ``frame_stack``, ...).
     """
-    work = build_workload(agent_id, n_seeds, steps, learning_starts=learning_starts)
+    work = build_workload(agent_id, n_seeds, steps, learning_starts=learning_starts, **workload)
     clock = StepClock(warmup)
     started = time.perf_counter()
     logs = work.train(on_step=clock)

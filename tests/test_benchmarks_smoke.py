@@ -114,8 +114,8 @@ def test_targets_are_checked_with_margins():
             {"agent": "dqn", "seeds": 64, "env_steps_per_s": 28_000.0}]
     checks = {c["target"]: c for c in run.check_targets({"throughput": {"rows": rows}})}
     one = checks["dqn, 1 seed vs stable-baselines3 DQN"]
-    assert one["value"] == pytest.approx(1.5) and not one["met"] and one["ratio_to_threshold"] == pytest.approx(0.75)
-    assert checks["dqn, 64 seeds batched vs one stable-baselines3 DQN seed"]["met"]  # 40x >= 30x
+    assert one["value"] == pytest.approx(1.5) and not one["met"] and one["ratio_to_threshold"] == pytest.approx(1.5 / 2.5)
+    assert checks["dqn, 64 seeds batched vs one stable-baselines3 DQN seed"]["met"]  # 40x >= 40x
     # with per-round samples the ratio is the median of the rounds' ratios, not the ratio of medians
     rows[0]["samples"], rows[1]["samples"] = [700.0, 350.0, 700.0], [1400.0, 1050.0, 700.0]
     assert run.vs_sb3({"rows": rows}, rows[1]) == pytest.approx(2.0)  # rounds: 2.0, 3.0, 1.0
@@ -130,3 +130,18 @@ def test_suite_writes_json_and_table(tmp_path, capsys):
     assert {("dqn", 1), ("dqn", 2), ("minimal-dqn", 2)} <= agents
     assert results["throughput"]["rows"][0]["env_steps_per_s"] > 0
     assert "Training throughput" in capsys.readouterr().out
+
+
+def test_scaling_part_measures_each_axis_and_draws_it(tmp_path):
+    plot = tmp_path / "scaling.svg"
+    results = run.main(["--quick", "--parts", "scaling", "--scaling-plot", str(plot), "--out", str(tmp_path / "s.json"),
+                        "--work-dir", str(tmp_path / "work")])
+    axes = results["scaling"]["axes"]
+    assert [(p["agent"], p["seeds"]) for p in axes["seeds"]] == [("dqn", 1), ("dqn", 2)]
+    one, two = axes["frame-stack"]
+    # the MLP's input is M frames of CartPole's 4 numbers: 4 more inputs x 32 hidden weights per extra frame
+    assert two["network"]["parameters_per_member"] - one["network"]["parameters_per_member"] == 4 * 32
+    assert all(p["peak_rss_mb"] >= p["rss_built_mb"] > 0 and p["replay_mb"] > 0 for p in axes["seeds"])
+    train, env = axes["image-size"]
+    assert train["size"] == env["size"] == 32 and train["env_options"] == {"size": 32} and env["frames_per_s"] > 0
+    assert "error" not in train and plot.read_text().startswith("<?xml")
