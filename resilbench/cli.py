@@ -273,11 +273,14 @@ def leaderboard() -> None:
 @leaderboard.command("build")
 @click.argument("results", nargs=-1, type=click.Path(exists=True))
 @click.option("--out", "out_dir", default="leaderboards", show_default=True, type=click.Path(file_okay=False))
-def leaderboard_build(results: tuple[str, ...], out_dir: str) -> None:
+@click.option("--merge", is_flag=True, help="Keep the entries an existing leaderboard holds that these results do not "
+              "replace (without it, a build that would drop entries stops).")
+def leaderboard_build(results: tuple[str, ...], out_dir: str, merge: bool) -> None:
     """Aggregate results.json files (or run directories) into leaderboards/<protocol>/<env>.json."""
     from resilbench import leaderboard as lb
 
-    for path in lb.build(list(results) or ["runs"], out_dir, report=lambda line: click.echo(line, err=True)):
+    for path in lb.build(list(results) or ["runs"], out_dir, report=lambda line: click.echo(line, err=True),
+                         merge=merge):
         click.echo(f"wrote {path}")
 
 

@@ -139,8 +139,14 @@ def leaderboard_path(out_dir: str | Path, protocol_id: str, env_id: str) -> Path
     return Path(out_dir) / protocol_id / f"{env_id.replace('/', '__')}.json"
 
 
-def build(paths: list[str], out_dir: str | Path, report: Any = print) -> list[Path]:
-    """Aggregate result files into leaderboards; results that may not enter are reported and skipped."""
+def build(paths: list[str], out_dir: str | Path, report: Any = print, merge: bool = False) -> list[Path]:
+    """Aggregate result files into leaderboards; results that may not enter are reported and skipped.
+
+    A leaderboard file that exists already is replaced only when every entry it holds comes again from
+    ``paths``; otherwise the build stops with an error, before writing anything, so a committed board is
+    never lost to a build from a few runs. With ``merge`` its other entries are kept: it must validate,
+    and a new entry of the same agent, interference types, level and config replaces the old one.
+    """
     groups: dict[tuple[str, str], list[tuple[dict[str, Any], Path]]] = defaultdict(list)
     named = {Path(p) for p in paths if not Path(p).is_dir()}
     for path in _result_files(paths):
@@ -156,10 +162,13 @@ def build(paths: list[str], out_dir: str | Path, report: Any = print) -> list[Pa
             report(f"skipped {path}: {'; '.join(problems)}")
             continue
         groups[(document["protocol"]["id"], document["config"]["env"]["id"])].append((document, path))
-    written = []
+    boards = []
     for (protocol_id, env_id), results in sorted(groups.items()):
         target = leaderboard_path(out_dir, protocol_id, env_id)
         entries = [_entry(document, path, target.parent) for document, path in results]
+        boards.append((target, protocol_id, env_id, entries + _kept_entries(target, entries, merge)))
+    written = []
+    for target, protocol_id, env_id, entries in boards:
         board = {
             "schema_version": LEADERBOARD_SCHEMA_VERSION,
             "kind": "resilbench-leaderboard",
@@ -174,6 +183,27 @@ def build(paths: list[str], out_dir: str | Path, report: Any = print) -> list[Pa
     if not written:
         raise ResilbenchError("no result could enter a leaderboard (see the lines above)")
     return written
+
+
+def _entry_key(entry: dict[str, Any]) -> tuple[Any, ...]:
+    return entry["agent"], entry["interference"], entry["test_interference"], entry["level"], entry["config_hash"]
+
+
+def _kept_entries(target: Path, new: list[dict[str, Any]], merge: bool) -> list[dict[str, Any]]:
+    """The entries of the existing board at ``target`` that a build of ``new`` keeps (see :func:`build`)."""
+    if not target.exists():
+        return []
+    old = read_json(target, schema="leaderboard")["entries"]
+    digests, keys = {e["result_digest"] for e in new}, {_entry_key(e) for e in new}
+    dropped = [e for e in old if e["result_digest"] not in digests and _entry_key(e) not in keys]
+    if dropped and not merge:
+        raise ResilbenchError(f"{target} holds {len(dropped)} entr{'y' if len(dropped) == 1 else 'ies'} this build "
+                              "would drop; --merge keeps them, or --out writes the new leaderboard elsewhere")
+    if dropped:
+        problems = validate_board(read_json(target, schema="leaderboard"), target)
+        if problems:
+            raise ResilbenchError(f"cannot merge into {target}: {problems[0]}")
+    return dropped
 
 
 def validate_board(board: dict[str, Any], path: str | Path) -> list[str]:

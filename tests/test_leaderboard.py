@@ -90,6 +90,27 @@ def test_build_refuses_failed_runs(board, tmp_path):
     assert "run failed" in skipped[0]
 
 
+def test_a_build_that_would_drop_entries_stops_and_merge_keeps_them(board, tmp_path):
+    import shutil
+
+    root, path, _ = board
+    out = tmp_path / "leaderboards"
+    shutil.copytree(root / "runs", tmp_path / "runs")
+    lb.build([str(tmp_path / "runs")], out)  # both runs: a board of two entries
+    target = out / "smoke-v1" / "cartpole-v0.json"
+    before = target.read_bytes()
+    (dqn,) = (tmp_path / "runs").glob("cartpole-v0__dqn-v0__*/results.json")
+    result = CliRunner().invoke(cli, ["leaderboard", "build", str(dqn), "--out", str(out)])
+    assert result.exit_code != 0 and "holds 1 entry this build would drop; --merge keeps them" in result.output
+    assert "Traceback" not in result.output and target.read_bytes() == before  # nothing written
+    lb.build([str(tmp_path / "runs")], out)  # the same results again: every entry comes again, so it may replace
+    result = CliRunner().invoke(cli, ["leaderboard", "build", str(dqn), "--out", str(out), "--merge"])
+    assert result.exit_code == 0, result.output
+    merged = read_json(target, schema="leaderboard")
+    assert sorted(e["agent"] for e in merged["entries"]) == ["ciq-v0", "dqn-v0"]
+    assert lb.validate_paths([str(target)]) == []
+
+
 def test_show_and_cli(board):
     _, path, _ = board
     result = CliRunner().invoke(cli, ["leaderboard", "show", str(path)], catch_exceptions=False)

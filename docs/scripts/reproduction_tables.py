@@ -1,0 +1,158 @@
+"""The paper's tables, ours beside them, from a leaderboard and the result files its entries name.
+
+    python docs/scripts/reproduction_tables.py ablations   # tables "tab:aba:2" and "tab:rbt1"
+    python docs/scripts/reproduction_tables.py main         # table "tab:sp:41" for the agents on the board
+
+Every number comes from the committed leaderboard
+(``leaderboards/ciq-aaai22-v3/cartpole-v0.json`` by default, ``--board``) and
+the per-seed records of its entries' result files; the paper's numbers are
+typed in from its tables. A mean over the four interference types (the
+paper's "average of Gaussian, adversarial, black-out and frozen frame") has a
+percentile bootstrap interval that resamples the 10 seeds within each type
+(``resilbench.metrics.intervals.bootstrap``, 2,000 resamples, seed 0). An agent
+or cell without entries prints as "not run".
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+BOARD = ROOT / "leaderboards" / "ciq-aaai22-v3" / "cartpole-v0.json"
+TYPES = ("gaussian-v0", "fgsm-v0", "blackout-v0", "frozen-v0")
+LEVELS = ("p=0.00", "p=0.10", "p=0.20", "p=0.30", "p=0.40", "p=0.50", "cosine")
+
+#: table "tab:aba:2": return, CLEVER-Q, AC-Rate (%) at P = 20%, Env1
+PAPER_ABLATIONS = {"ciq-v0": (195.1, 0.241, 97.3), "ciq-b1-v1": (152.1, 0.196, 78.2),
+                   "ciq-b2-v0": (150.1, 0.182, 65.6), "ciq-b3-v0": (135.1, 0.142, 53.6)}
+#: table "tab:rbt1": return / CLEVER-Q under Gaussian noise at P = 10%-40%
+PAPER_RBT1 = {"dqn-cf-v0": ((192.8, 0.185), (147.7, 0.145), (131.4, 0.127), (88.2, 0.92)),
+              "dqn-cf2h-v0": ((188.4, 0.180), (145.2, 0.141), (135.2, 0.131), (92.1, 0.97)),
+              "ciq-v0": ((195.1, 0.221), (195.1, 0.235), (195.0, 0.232), (168.2, 0.186))}
+#: table "tab:sp:41": return at 0-50% and under the cosine schedule, averaged over the four types
+PAPER_MAIN = {"dqn-v0": (195.1, 115.0, 68.9, 32.3, 22.8, 19.1, 42.1), "ddqn-v0": (195.1, 123.4, 73.2, 59.4, 28.1, 22.8, 62.8),
+              "ciq-v0": (195.1, 195.1, 195.1, 195.0, 168.2, 113.1, 195.0),
+              "dqn-vae-v0": (195.1, 173.5, 141.3, 124.8, 86.5, 33.3, 101.2),
+              "cevae-q-v0": (195.1, 154.4, 111.9, 94.8, 75.5, 48.3, 82.1)}
+ABLATION_ROWS = ("ciq-v0", "ciq-b1-v1", "ciq-b2-v0", "ciq-b3-v0", "dqn-matched-v0")
+
+
+class Board:
+    """The board's entries trained and tested under one type at 20%, with their result documents."""
+
+    def __init__(self, path: Path) -> None:
+        from resilbench.results import read_json
+
+        self.path = path
+        self.entries = {}
+        for entry in read_json(path, schema="leaderboard")["entries"]:
+            if entry["level"] == 0.2 and entry["test_interference"] == entry["interference"]:
+                self.entries[entry["agent"], entry["interference"]] = entry
+        self._documents: dict[str, dict[str, Any]] = {}
+
+    def document(self, entry: dict[str, Any]) -> dict[str, Any]:
+        from resilbench.results import read_json
+
+        name = entry["provenance"]["result_file"]
+        if name not in self._documents:
+            self._documents[name] = read_json(self.path.parent / name, schema="results")
+        return self._documents[name]
+
+    def per_seed(self, agent: str, types: tuple[str, ...], pick: Any) -> np.ndarray | None:
+        """``(seeds, types)`` of ``pick(record)`` over every seed (failed seeds count as the protocol says)."""
+        columns = []
+        for kind in types:
+            entry = self.entries.get((agent, kind))
+            if entry is None:
+                return None
+            runs = sorted(self.document(entry)["runs"], key=lambda r: r["seed"])
+            columns.append([pick(r) for r in runs])
+        return np.array(columns, dtype=np.float64).T
+
+
+def mean_and_interval(values: np.ndarray) -> tuple[float, float, float]:
+    """Mean over seeds and types, with the percentile bootstrap resampling seeds within each type."""
+    from resilbench.metrics.intervals import bootstrap, percentile_interval
+
+    boot = bootstrap(values, lambda r: np.nanmean(r, axis=(1, 2)), reps=2000, seed=0)
+    low, high = percentile_interval(boot, 0.95)
+    return float(np.nanmean(values)), low, high
+
+
+def cell(values: np.ndarray | None, digits: int = 1) -> str:
+    if values is None:
+        return "not run"
+    mean, low, high = mean_and_interval(values)
+    return f"{mean:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
+
+
+def returns_at(condition: str):
+    return lambda record: record["eval"][condition]["mean_return"]
+
+
+def clever_q_at(condition: str):
+    """The seed's l2 CLEVER-Q on the states it visited under ``condition`` (protocol v2's per-condition score)."""
+    def pick(record: dict[str, Any]) -> float:
+        score = ((record["eval"][condition].get("clever_q") or {}).get("2")) or {}
+        return float("nan") if score.get("mean") is None else score["mean"]
+    return pick
+
+
+def ac_rate_at(condition: str):
+    return lambda record: record["eval"][condition]["ac_rate"]
+
+
+def ablations(board: Board) -> None:
+    print('Table "tab:aba:2" (P = 20%, mean over the four types; paper / ours):\n')
+    print("| model | return | CLEVER-Q (l2) | AC-Rate (%) |")
+    print("|---|---:|---:|---:|")
+    for agent in ABLATION_ROWS:
+        paper = PAPER_ABLATIONS.get(agent)
+        ret = board.per_seed(agent, TYPES, returns_at("p=0.20"))
+        clever = board.per_seed(agent, TYPES, clever_q_at("p=0.20"))
+        ac = board.per_seed(agent, TYPES, ac_rate_at("p=0.20"))
+        ac_pct = None if ac is None else 100 * ac
+        cols = [(paper[i] if paper else None, ours, d) for i, (ours, d) in enumerate(((ret, 1), (clever, 3), (ac_pct, 1)))]
+        print(f"| `{agent}` | " + " | ".join(f"{'-' if p is None else p} / {cell(o, d)}" for p, o, d in cols) + " |")
+    print('\nTable "tab:rbt1" (Gaussian noise, trained at 20%; return / CLEVER-Q (l2); paper, then ours):\n')
+    print("| model | P = 10% | P = 20% | P = 30% | P = 40% |")
+    print("|---|---:|---:|---:|---:|")
+    for agent, paper in PAPER_RBT1.items():
+        row = []
+        for (p_ret, p_cq), level in zip(paper, ("p=0.10", "p=0.20", "p=0.30", "p=0.40")):
+            ret = board.per_seed(agent, ("gaussian-v0",), returns_at(level))
+            clever = board.per_seed(agent, ("gaussian-v0",), clever_q_at(level))
+            row.append(f"{p_ret} / {p_cq}; {cell(ret)} / {cell(clever, 3)}")
+        print(f"| `{agent}` | " + " | ".join(row) + " |")
+
+
+def main_table(board: Board) -> None:
+    complete = {agent for agent, _ in board.entries if all((agent, kind) in board.entries for kind in TYPES)}
+    agents = sorted(complete | set(PAPER_MAIN))
+    print('Table "tab:sp:41" (mean return over the four types; paper, then ours with its interval):\n')
+    print("| model | " + " | ".join(LEVELS) + " |")
+    print("|---|" + "---:|" * len(LEVELS))
+    for agent in agents:
+        paper = PAPER_MAIN.get(agent)
+        cols = []
+        for i, level in enumerate(LEVELS):
+            ours = cell(board.per_seed(agent, TYPES, returns_at(level)))
+            cols.append(f"{paper[i]}; {ours}" if paper else ours)
+        print(f"| `{agent}` | " + " | ".join(cols) + " |")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("table", choices=("ablations", "main"))
+    p.add_argument("--board", type=Path, default=BOARD)
+    args = p.parse_args()
+    board = Board(args.board)
+    ablations(board) if args.table == "ablations" else main_table(board)
+
+
+if __name__ == "__main__":
+    main()
