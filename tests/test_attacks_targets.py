@@ -98,3 +98,60 @@ def test_v1_attacks_run_against_ciq_through_the_harness_target(cls):
         assert np.abs(adv - obs).max() <= 0.1 * 0.5 + 1e-6
     for name, counter in _counters(agent).items():
         np.testing.assert_array_equal(counter, before[name])
+
+
+def test_dvrlq_cf_v1_shows_its_classifier_logit_and_v0_does_not():
+    from resilbench.agents.attackable import attack_draws
+
+    agent, history, obs = _setup("dvrlq-cf-v1")
+    target = as_attack_target(AgentAttackTarget(agent, history))
+    assert target.stochastic is True and target.has_label_logit
+    idx, first = np.arange(len(SEEDS)), np.zeros(len(SEEDS), dtype=bool)
+    v0 = as_attack_target(AgentAttackTarget(_setup("dvrlq-cf-v0")[0], history))
+    assert v0.label_logit(torch.as_tensor(obs), idx, first, draw="acting") is None
+    before = _counters(agent)
+    x = torch.as_tensor(obs).requires_grad_(True)
+    logit = target.label_logit(x, idx, first, draw="acting")
+    (grad,) = torch.autograd.grad(logit.sum(), x)
+    assert torch.isfinite(grad).all() and grad.abs().sum() > 0
+    with attack_draws(agent, "acting"):  # the same filter draws: the probability the agent's label_probs gives
+        probs = agent.label_probs(history.peek(x.detach(), idx, first)[:, None], members=list(idx))[:, 0]
+    torch.testing.assert_close(torch.sigmoid(logit.detach()), probs)
+    for name, counter in _counters(agent).items():
+        np.testing.assert_array_equal(counter, before[name])  # nothing consumed
+
+
+def test_dvrlq_cf_v1_trains_and_scores_exactly_as_v0_without_the_evasion_attack(tmp_path):
+    from resilbench.harness.run import RunRequest, run_benchmark
+
+    records = [run_benchmark(RunRequest(agent_id=agent, interference_id="fgsm-v0", protocol_id="smoke-v1",
+                                        out_dir=str(tmp_path / agent), n_seeds=1), progress=False).document["runs"][0]
+               for agent in ("dvrlq-cf-v0", "dvrlq-cf-v1")]
+    v0, v1 = ({k: r[k] for k in ("train", "eval", "clever_q")} for r in records)
+    assert v0 == v1
+
+
+def test_the_evasion_attack_follows_dvrlq_cf_v1s_logit():
+    from resilbench.interference.base import Batch, FrameSpace
+    from resilbench.interference.calibration import Calibration
+
+    agent, history, obs = _setup("dvrlq-cf-v1")
+    calls = []
+    own = agent.label_logits
+
+    def counted(states, *, members=None):
+        calls.append(len(members))
+        return own(states, members=members)
+
+    agent.label_logits = counted  # what the attack target asks for, through the attack contract
+    space = FrameSpace(shape=(4,), dtype=np.dtype(np.float32), low=np.full(4, -np.inf), high=np.full(4, np.inf),
+                       pixels=False)
+    cal = Calibration(mean=np.zeros(4), std=np.full(4, 0.5), min=np.full(4, -2.0), max=np.full(4, 2.0), frames=10,
+                      pixels=False)
+    batch = Batch(frames=obs.astype(np.float64), env_index=np.arange(3), first=np.zeros(3, dtype=bool),
+                  previous=obs.astype(np.float64), has_previous=np.ones(3, dtype=bool),
+                  rngs=[np.random.default_rng(i) for i in range(3)], space=space, calibration=cal,
+                  target=as_attack_target(AgentAttackTarget(agent, history)))
+    adv = Evasion(eps=0.1, steps=5, eot=2).corrupt(batch)
+    assert np.abs(adv - obs).max() <= 0.1 * 0.5 + 1e-6
+    assert len(calls) >= 5 * 2 and set(calls) == {3}  # every step's EOT draws asked for the 3 frames' logits

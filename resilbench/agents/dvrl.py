@@ -466,3 +466,19 @@ class DVRLQCFAgent(DVRLQAgent):
 
     Config = DVRLCFConfig
     model_classifier = True
+
+
+class DVRLQCFV1Agent(DVRLQCFAgent):
+    """``dvrlq-cf-v1``: DVRLQ-CF whose classifier logit the evasion attack can follow; trained exactly as v0.
+
+    ``dvrlq-cf-v0`` keeps no ``label_logits`` for the attacks (its probability comes from the filter, which the
+    DQN family's logit does not reach), so ``evasion-v0`` and ``worst-case-v0`` meet it as a defence without a
+    label predictor. This version returns the logit of ``p(i_t = 1 | b_t)`` after one filter step from the
+    member's belief on the newest frame, differentiable with respect to the frames; the step draws from the
+    agent's belief stream, so the attack target calls it under ``attack_draws`` (the acting draw or an EOT draw,
+    neither consuming the agent's numbers). Every number of a run without those attacks is v0's.
+    """
+
+    def label_logits(self, states: Any, *, members: Sequence[int] | None = None) -> Tensor:
+        idx, index = self._members(members)
+        return self._forward(self.model, self._state_tensor(states), None, idx, index, soft=True).label_logits[..., -1]

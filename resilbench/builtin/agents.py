@@ -120,6 +120,8 @@ AGENTS = (
            "Deep variational RL (Igl et al. 2018): a particle-filter belief, trained by the DQN loss (Sec. 4.2)"),
     _agent("dvrlq-cf-v0", f"{_DVRL}:DVRLQCFAgent", "DVRLQ with an interference classifier on its belief (Sec. 4.2)",
            **_LABELLED),
+    _agent("dvrlq-cf-v1", f"{_DVRL}:DVRLQCFV1Agent",
+           "DVRLQ-CF that shows the evasion attack its classifier's logit (trained exactly as v0)", **_LABELLED),
 )
 
 
