@@ -307,14 +307,17 @@ def leaderboard_validate(paths: tuple[str, ...]) -> None:
 @click.option("--seed", "draw_seed", type=int, default=0, show_default=True, help="Seed of the draw.")
 @click.option("--rtol", type=float, default=0.0, show_default=True,
               help="Relative tolerance for every number (0: exact, the same-machine check).")
+@click.option("--ate-atol", type=float, default=None, metavar="A",
+              help="Absolute tolerance for the treatment effects (ATE), which follow the process's floating-point "
+                   "history under gradient attacks (docs/results.md).")
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 def leaderboard_verify(paths: tuple[str, ...], k: int, cheapest: bool, draw_seed: int, rtol: float,
-                       quiet: bool) -> None:
+                       ate_atol: float | None, quiet: bool) -> None:
     """Run K seeds of the leaderboards' entries again from their recorded requests and compare the numbers."""
     from resilbench.harness.verify import verify
 
     checks = verify(list(paths) or ["leaderboards"], k, seed=draw_seed, rtol=rtol, progress=not quiet,
-                    cheapest=cheapest)
+                    cheapest=cheapest, ate_atol=ate_atol)
     for check in checks:
         click.echo(str(check))
     failed = [c for c in checks if not c.ok]

@@ -10,6 +10,8 @@ from __future__ import annotations
 import copy
 import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -18,15 +20,16 @@ import pytest
 from resilbench import leaderboard as lb
 from resilbench.digests import record_digest
 from resilbench.harness.run import RunRequest, run_benchmark
-from resilbench.harness.verify import cheapest_seed, verify
+from resilbench.harness.verify import cheapest_seed, first_difference, verify
 from resilbench.results import read_json, write_json_atomic
 
 COMMITTED = Path(__file__).resolve().parents[1] / "leaderboards"
 
-#: relative tolerance of the committed-entry check (docs/results.md, "verify"): of eight re-runs of a committed
-#: seed, one differed in CLEVER-Q's adversarial radius by 9e-9 (relative), a float reduction's last bits. A seed
-#: whose training or any greedy action differs moves its returns by whole steps, far beyond this.
-RTOL = 1e-6
+#: tolerances of the committed-entry check (docs/results.md, "verify"). Relative, for every number: of eight re-runs
+#: of a committed seed, one differed in CLEVER-Q's adversarial radius by 9e-9, a float reduction's last bits; a seed
+#: whose training or any greedy action differs moves its returns by whole steps, far beyond this. Absolute, for the
+#: treatment effects: under gradient attacks they moved by 2.3e-4 to 5.6e-4 with the process's earlier work.
+RTOL, ATE_ATOL = 1e-6, 2e-3
 
 
 @pytest.fixture(scope="module")
@@ -46,6 +49,16 @@ def _runs(seeds_steps_status):
 def test_the_cheapest_seed_trained_fewest_steps_and_ties_go_to_the_lowest():
     assert cheapest_seed(_runs([(0, 900, "ok"), (1, 300, "ok"), (2, 300, "ok"), (3, 100, "failed")])) == 1
     assert cheapest_seed(_runs([(4, 100, "failed")])) is None
+
+
+def test_the_effect_tolerance_covers_the_treatment_effects_only():
+    old = {"eval": {"p=0.20": {"mean_return": 150.0, "ate": -0.2112, "treatment": {"ite_clean": -0.5641}}}}
+    moved = copy.deepcopy(old)
+    moved["eval"]["p=0.20"].update(ate=-0.2115, treatment={"ite_clean": -0.5636})
+    assert first_difference(old, moved, 0.0) == "/eval/p=0.20/ate: -0.2112 recorded, -0.2115 now"
+    assert first_difference(old, moved, 0.0, ate_atol=1e-3) is None
+    moved["eval"]["p=0.20"]["mean_return"] = 150.1
+    assert first_difference(old, moved, 1e-6, ate_atol=1e-3).startswith("/eval/p=0.20/mean_return")
 
 
 def test_a_smoke_entry_reproduces_exactly(board):
@@ -76,11 +89,14 @@ def test_an_edited_number_with_its_digest_recomputed_does_not_reproduce(board, t
 def test_a_committed_entry_reproduces_from_its_recorded_config():
     """One committed entry, drawn at random on every run, re-runs its cheapest seed; its numbers match.
 
-    The draw is printed on failure; ``RESILBENCH_VERIFY_DRAW=N`` repeats draw ``N``.
+    The re-run is the CLI's, in a fresh process, as each committed grid cell ran first in a fresh worker; the
+    treatment effects get an absolute tolerance (see :data:`ATE_ATOL`). The draw is printed on failure;
+    ``RESILBENCH_VERIFY_DRAW=N`` repeats draw ``N``.
     """
-    boards = list(lb.leaderboard_files([str(COMMITTED)]))
-    if not boards:
+    if not list(lb.leaderboard_files([str(COMMITTED)])):
         pytest.fail(f"no committed leaderboard under {COMMITTED}")
     draw = int(os.environ.get("RESILBENCH_VERIFY_DRAW", np.random.SeedSequence().entropy % 2**32))
-    (check,) = verify([str(COMMITTED)], 1, seed=draw, rtol=RTOL, cheapest=True)
-    assert check.ok, f"draw {draw}: {check}"
+    out = subprocess.run([sys.executable, "-m", "resilbench.cli", "leaderboard", "verify", str(COMMITTED), "--rerun",
+                          "1", "--cheapest", "--seed", str(draw), "--rtol", str(RTOL), "--ate-atol", str(ATE_ATOL), "--quiet"],
+                         capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0 and out.stdout.startswith("ok: "), f"draw {draw}: {out.stdout}{out.stderr}"

@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -93,33 +90,6 @@ def test_refute_ate_with_dowhy():
     assert report.refutations["data_subset"].new_effect == pytest.approx(report.ate, abs=0.1)
     assert abs(report.refutations["placebo_treatment"].new_effect) < 0.2  # a random treatment has no effect
     json.dumps(report.to_dict(), allow_nan=False)
-
-
-_FULL_PRECISION = """
-import numpy as np
-import resilbench.metrics.treatment as treatment
-treatment.DOWHY_DIGITS = 17
-rng = np.random.default_rng(0)
-w = rng.normal(size=(300, 16))
-i = (rng.random(300) < 0.2).astype(int)
-y = -2 * i + w @ rng.normal(size=16) + rng.normal(size=300)
-r = treatment.refute_ate(i, y, w, num_simulations=2, seed=0)
-print(repr(r.ate), sorted((k, repr(v.new_effect), repr(v.p_value)) for k, v in r.refutations.items()))
-"""
-
-
-def test_refute_ate_repeats_to_the_last_digit_across_processes():
-    """Python's string hashing reorders DoWhy's back-door variables from process to process unless they are sorted.
-
-    Unsorted, these three hash seeds gave three different ATEs in the last two digits (16 common causes).
-    """
-    pytest.importorskip("dowhy")
-    outputs = {
-        subprocess.run([sys.executable, "-c", _FULL_PRECISION], capture_output=True, text=True, check=True,
-                       env={**os.environ, "PYTHONHASHSEED": str(seed)}).stdout
-        for seed in (0, 1, 2)
-    }
-    assert len(outputs) == 1, outputs
 
 
 def test_refute_ate_without_dowhy_says_how_to_install(monkeypatch):

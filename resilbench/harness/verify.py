@@ -13,6 +13,12 @@ compared with the one the entry summarises:
   machines even a last-bit difference in a float can flip a greedy action and
   change an episode completely, so a tolerance helps only for near misses; the
   line says whether the machine, the code or the library versions differ.
+- **``ate_atol``**: the treatment effects (``ate``, ``ate_potential`` and the
+  ``treatment`` block of each condition) within that absolute tolerance as
+  well. Under a gradient attack they rest on counterfactual perturbations of
+  clean frames, whose sign follows near-zero gradient components, and those
+  differ in their last bits with the process's earlier work (docs/results.md,
+  "verify"): 2.3e-4 to 5.6e-4 measured, every other number exact.
 
 With ``cheapest``, ``K`` *entries* are drawn instead, and each re-runs its
 cheapest seed: the one that trained for the fewest env steps (ties: the
@@ -56,7 +62,7 @@ def _entries(paths: list[str]) -> list[tuple[Path, dict[str, Any]]]:
 
 
 def verify(paths: list[str], k: int, seed: int = 0, rtol: float = 0.0, progress: bool = False,
-           cheapest: bool = False) -> list[Check]:
+           cheapest: bool = False, ate_atol: float | None = None) -> list[Check]:
     """Re-run ``k`` randomly chosen seeds of the entries in the leaderboards at ``paths``; one :class:`Check` each.
 
     With ``cheapest``, ``k`` randomly chosen entries re-run their cheapest seed each (module docs).
@@ -65,13 +71,15 @@ def verify(paths: list[str], k: int, seed: int = 0, rtol: float = 0.0, progress:
         raise ResilbenchError(f"--rerun takes a number of seeds >= 1, got {k}")
     if not (rtol >= 0.0 and math.isfinite(rtol)):
         raise ResilbenchError(f"--rtol must be a finite number >= 0, got {rtol}")
+    if ate_atol is not None and not (ate_atol >= 0.0 and math.isfinite(ate_atol)):
+        raise ResilbenchError(f"--ate-atol must be a finite number >= 0, got {ate_atol}")
     entries = _entries(paths)
     candidates = entries if cheapest else [(b, e, s) for b, e in entries for s in e["seeds"]]
     if not candidates:
         raise ResilbenchError(f"no leaderboard entries under {', '.join(paths)}")
     rng = np.random.default_rng(seed)
     chosen = rng.choice(len(candidates), size=min(k, len(candidates)), replace=False)
-    return [rerun(*candidates[i], rtol=rtol, progress=progress) for i in sorted(chosen)]
+    return [rerun(*candidates[i], rtol=rtol, progress=progress, ate_atol=ate_atol) for i in sorted(chosen)]
 
 
 def cheapest_seed(document: dict[str, Any]) -> int | None:
@@ -83,7 +91,7 @@ def cheapest_seed(document: dict[str, Any]) -> int | None:
 
 
 def rerun(board_path: Path, entry: dict[str, Any], seed: int | None = None, rtol: float = 0.0,
-          progress: bool = False) -> Check:
+          progress: bool = False, ate_atol: float | None = None) -> Check:
     """Run ``seed`` of ``entry`` again from its result file's request; compare it with the recorded record.
 
     ``seed=None`` re-runs the entry's :func:`cheapest_seed`.
@@ -126,21 +134,33 @@ def rerun(board_path: Path, entry: dict[str, Any], seed: int | None = None, rtol
     note = f" ({'; '.join(notes)})" if notes else ""
     if record_digest(document["config_hash"], recorded_code, new) == old["digest"]:
         return Check(name, seed, True, f"reproduced exactly{note}")
-    difference = first_difference(old, new, rtol)
+    difference = first_difference(old, new, rtol, ate_atol=ate_atol)
     if difference is None:
-        return Check(name, seed, True, f"reproduced within rtol {rtol:g}{note}")
+        effects = "" if ate_atol is None else f", treatment effects within {ate_atol:g}"
+        return Check(name, seed, True, f"reproduced within rtol {rtol:g}{effects}{note}")
     return Check(name, seed, False, f"differs at {difference}{note}")
 
 
-def first_difference(old: Any, new: Any, rtol: float, path: str = "") -> str | None:
-    """Where ``new`` first differs from ``old`` beyond ``rtol`` (``None``: nowhere); wall times are not compared."""
+#: a record's treatment-effect numbers (appendix C): ``--ate-atol`` is their absolute tolerance
+EFFECT_KEYS = frozenset({"ate", "ate_potential", "treatment"})
+
+
+def first_difference(old: Any, new: Any, rtol: float, path: str = "", ate_atol: float | None = None) -> str | None:
+    """Where ``new`` first differs from ``old`` beyond ``rtol`` (``None``: nowhere); wall times are not compared.
+
+    With ``ate_atol``, numbers at or under the :data:`EFFECT_KEYS` may also differ by that much (absolute).
+    """
+    return _difference(old, new, rtol, path, ate_atol, False)
+
+
+def _difference(old: Any, new: Any, rtol: float, path: str, ate_atol: float | None, effect: bool) -> str | None:
     if isinstance(old, dict) and isinstance(new, dict):
         for key in sorted(set(old) | set(new)):
             if key in NOT_DIGESTED:
                 continue
             if key not in old or key not in new:
                 return f"{path}/{key} (only in one record)"
-            found = first_difference(old[key], new[key], rtol, f"{path}/{key}")
+            found = _difference(old[key], new[key], rtol, f"{path}/{key}", ate_atol, effect or key in EFFECT_KEYS)
             if found is not None:
                 return found
         return None
@@ -148,12 +168,13 @@ def first_difference(old: Any, new: Any, rtol: float, path: str = "") -> str | N
         if len(old) != len(new):
             return f"{path} ({len(old)} values recorded, {len(new)} now)"
         for i, (a, b) in enumerate(zip(old, new)):
-            found = first_difference(a, b, rtol, f"{path}[{i}]")
+            found = _difference(a, b, rtol, f"{path}[{i}]", ate_atol, effect)
             if found is not None:
                 return found
         return None
     if isinstance(old, (int, float)) and isinstance(new, (int, float)) and not isinstance(old, bool):
-        if old == new or math.isclose(old, new, rel_tol=rtol, abs_tol=0.0):
+        atol = ate_atol if effect and ate_atol is not None else 0.0
+        if old == new or math.isclose(old, new, rel_tol=rtol, abs_tol=atol):
             return None
         return f"{path}: {old!r} recorded, {new!r} now"
     return None if old == new else f"{path}: {shorten(repr(old), 40)} recorded, {shorten(repr(new), 40)} now"

@@ -242,12 +242,12 @@ def refute_ate(
         np.random.set_state(state)
 
 
-#: significant digits kept of DoWhy's numbers. DoWhy's identification returns the back-door variables in the
-#: order of a set of strings, which Python's string hashing changes from process to process (PYTHONHASHSEED), and
-#: the regression's float64 results then differ in their last digits (measured: -1.8635549439388450 and
-#: -1.8635549439388537 for one data set). Rounding alone does not make that repeat (a value near a rounding
-#: boundary rounds either way: 0.000201960973 and 0.0002019609731 for one seed), so :func:`_refute` sorts the
-#: variables (one of the orders the hashing could give); the rounding stays, so records keep their form
+#: significant digits kept of DoWhy's numbers: DoWhy orders the common causes through Python's string hashing,
+#: which changes from process to process (PYTHONHASHSEED), so its float64 results differ in their last digits
+#: (measured: -0.0018041314813283804 and -0.0018041314813294074 for one seed). Rounded, most runs repeat exactly,
+#: but not all: a value near a rounding boundary rounds either way (0.000201960973 and 0.0002019609731 for one
+#: seed). Sorting the variables would fix that, and moved other numbers of the run (docs/results.md, "verify"),
+#: so it waits for a protocol version
 DOWHY_DIGITS = 10
 
 
@@ -260,8 +260,6 @@ def _refute(model: Any, n: int, method: str, num_simulations: int, subset_fracti
             ) -> RefutationReport:
     """:func:`refute_ate` once its DoWhy model is built."""
     estimand = model.identify_effect(proceed_when_unidentifiable=True)
-    for key, names in (estimand.backdoor_variables or {}).items():
-        estimand.backdoor_variables[key] = sorted(names)  # a fixed column order: see DOWHY_DIGITS
     estimate = model.estimate_effect(estimand, method_name=method)
     options: dict[str, dict[str, Any]] = {
         "random_common_cause": {},
