@@ -102,22 +102,28 @@ def clever_q_at(condition: str):
     return pick
 
 
-def ac_rate_at(condition: str):
-    return lambda record: record["eval"][condition]["ac_rate"]
+def ac_rate_at(condition: str, key: str = "ac_rate"):
+    """AC-Rate over every step of ``condition`` (``ac_rate_interfered``: over its interfered steps alone)."""
+    def pick(record: dict[str, Any]) -> float:
+        value = record["eval"][condition].get(key)
+        return float("nan") if value is None else value
+    return pick
 
 
 def ablations(board: Board) -> None:
     print('Table "tab:aba:2" (P = 20%, mean over the four types; paper / ours):\n')
-    print("| model | return | CLEVER-Q (l2) | AC-Rate (%) |")
-    print("|---|---:|---:|---:|")
+    print("| model | return | CLEVER-Q (l2) | AC-Rate (%) | AC-Rate on interfered steps (%), ours |")
+    print("|---|---:|---:|---:|---:|")
     for agent in ABLATION_ROWS:
         paper = PAPER_ABLATIONS.get(agent)
         ret = board.per_seed(agent, TYPES, returns_at("p=0.20"))
         clever = board.per_seed(agent, TYPES, clever_q_at("p=0.20"))
         ac = board.per_seed(agent, TYPES, ac_rate_at("p=0.20"))
         ac_pct = None if ac is None else 100 * ac
+        interfered = board.per_seed(agent, TYPES, ac_rate_at("p=0.20", "ac_rate_interfered"))
         cols = [(paper[i] if paper else None, ours, d) for i, (ours, d) in enumerate(((ret, 1), (clever, 3), (ac_pct, 1)))]
-        print(f"| `{agent}` | " + " | ".join(f"{'-' if p is None else p} / {cell(o, d)}" for p, o, d in cols) + " |")
+        print(f"| `{agent}` | " + " | ".join(f"{'-' if p is None else p} / {cell(o, d)}" for p, o, d in cols)
+              + f" | {cell(None if interfered is None else 100 * interfered)} |")
     print('\nTable "tab:rbt1" (Gaussian noise, trained at 20%; return / CLEVER-Q (l2); paper, then ours):\n')
     print("| model | P = 10% | P = 20% | P = 30% | P = 40% |")
     print("|---|---:|---:|---:|---:|")
