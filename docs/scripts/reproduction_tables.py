@@ -2,6 +2,7 @@
 
     python docs/scripts/reproduction_tables.py ablations   # tables "tab:aba:2" and "tab:rbt1"
     python docs/scripts/reproduction_tables.py main         # table "tab:sp:41" for the agents on the board
+    python docs/scripts/reproduction_tables.py table1       # Table 1 ("tab:table:1"): AC-Rate and CLEVER-Q
 
 Every number comes from the committed leaderboard
 (``leaderboards/ciq-aaai22-v3/cartpole-v0.json`` by default, ``--board``) and
@@ -38,6 +39,11 @@ PAPER_MAIN = {"dqn-v0": (195.1, 115.0, 68.9, 32.3, 22.8, 19.1, 42.1), "ddqn-v0":
               "ciq-v0": (195.1, 195.1, 195.1, 195.0, 168.2, 113.1, 195.0),
               "dqn-vae-v0": (195.1, 173.5, 141.3, 124.8, 86.5, 33.3, 101.2),
               "cevae-q-v0": (195.1, 154.4, 111.9, 94.8, 75.5, 48.3, 82.1)}
+#: Table 1 ("tab:table:1"): AC-Rate (%) and CLEVER-Q of DQN and CIQ at P = 10%-30%, per type
+PAPER_TABLE1 = {"gaussian-v0": {"dqn-v0": ((82.10, 0.176), (72.15, 0.130), (69.74, 0.109)),
+                                "ciq-v0": ((99.61, 0.221), (98.52, 0.235), (98.12, 0.232))},
+                "fgsm-v0": {"dqn-v0": ((62.23, 0.169), (9.68, 0.171), (1.22, 0.052)),
+                            "ciq-v0": ((99.52, 0.248), (98.52, 0.236), (98.10, 0.230))}}
 ABLATION_ROWS = ("ciq-v0", "ciq-b1-v1", "ciq-b2-v0", "ciq-b3-v0", "dqn-matched-v0")
 
 
@@ -94,10 +100,10 @@ def returns_at(condition: str):
     return lambda record: record["eval"][condition]["mean_return"]
 
 
-def clever_q_at(condition: str):
-    """The seed's l2 CLEVER-Q on the states it visited under ``condition`` (protocol v2's per-condition score)."""
+def clever_q_at(condition: str, norm: str = "2"):
+    """The seed's CLEVER-Q (``norm``) on the states it visited under ``condition`` (v2's per-condition score)."""
     def pick(record: dict[str, Any]) -> float:
-        score = ((record["eval"][condition].get("clever_q") or {}).get("2")) or {}
+        score = ((record["eval"][condition].get("clever_q") or {}).get(norm)) or {}
         return float("nan") if score.get("mean") is None else score["mean"]
     return pick
 
@@ -151,13 +157,28 @@ def main_table(board: Board) -> None:
         print(f"| `{agent}` | " + " | ".join(cols) + " |")
 
 
+def table1(board: Board) -> None:
+    print('Table 1 ("tab:table:1"; trained at 20% and tested at P under one type; AC-Rate (%) / CLEVER-Q (l2 for '
+          'Gaussian, l-inf for FGSM); paper, then ours):\n')
+    print("| type | model | P = 10% | P = 20% | P = 30% |")
+    print("|---|---|---:|---:|---:|")
+    for kind, norm in (("gaussian-v0", "2"), ("fgsm-v0", "inf")):
+        for agent, paper in PAPER_TABLE1[kind].items():
+            row = []
+            for (p_ac, p_cq), level in zip(paper, ("p=0.10", "p=0.20", "p=0.30")):
+                ac = board.per_seed(agent, (kind,), ac_rate_at(level))
+                clever = board.per_seed(agent, (kind,), clever_q_at(level, norm))
+                row.append(f"{p_ac} / {p_cq}; {cell(None if ac is None else 100 * ac)} / {cell(clever, 3)}")
+            print(f"| `{kind}` | `{agent}` | " + " | ".join(row) + " |")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("table", choices=("ablations", "main"))
+    p.add_argument("table", choices=("ablations", "main", "table1"))
     p.add_argument("--board", type=Path, default=BOARD)
     args = p.parse_args()
     board = Board(args.board)
-    ablations(board) if args.table == "ablations" else main_table(board)
+    {"ablations": ablations, "main": main_table, "table1": table1}[args.table](board)
 
 
 if __name__ == "__main__":
