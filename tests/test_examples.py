@@ -53,7 +53,7 @@ def _smoke(args: list[str]) -> list[str]:
 
 def test_the_examples_were_found():
     assert len(readme_commands()) >= 6 and len(help_commands()) >= 5
-    assert ["leaderboard", "build", "runs/"] in readme_commands()
+    assert ["leaderboard", "build", "runs/", "--out", "runs/leaderboards"] in readme_commands()
 
 
 @pytest.mark.parametrize("source", ["README", "--help"])
