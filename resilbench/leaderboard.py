@@ -193,14 +193,14 @@ def _kept_entries(target: Path, new: list[dict[str, Any]], merge: bool) -> list[
     """The entries of the existing board at ``target`` that a build of ``new`` keeps (see :func:`build`)."""
     if not target.exists():
         return []
-    old = read_json(target, schema="leaderboard")["entries"]
+    old = read_json(target, schema="leaderboard")
     digests, keys = {e["result_digest"] for e in new}, {_entry_key(e) for e in new}
-    dropped = [e for e in old if e["result_digest"] not in digests and _entry_key(e) not in keys]
+    dropped = [e for e in old["entries"] if e["result_digest"] not in digests and _entry_key(e) not in keys]
     if dropped and not merge:
         raise ResilbenchError(f"{target} holds {len(dropped)} entr{'y' if len(dropped) == 1 else 'ies'} this build "
                               "would drop; --merge keeps them, or --out writes the new leaderboard elsewhere")
     if dropped:
-        problems = validate_board(read_json(target, schema="leaderboard"), target)
+        problems = validate_board(old, target)
         if problems:
             raise ResilbenchError(f"cannot merge into {target}: {problems[0]}")
     return dropped

@@ -68,15 +68,21 @@ class Board:
             self._documents[name] = read_json(self.path.parent / name, schema="results")
         return self._documents[name]
 
-    def per_seed(self, agent: str, types: tuple[str, ...], pick: Any) -> np.ndarray | None:
-        """``(seeds, types)`` of ``pick(record)`` over every seed (failed seeds count as the protocol says)."""
+    def per_seed(self, agent: str, types: tuple[str, ...], pick: Any, returns: bool = False) -> np.ndarray | None:
+        """``(seeds, types)`` of ``pick(record)`` over every seed.
+
+        A failed seed counts as the protocol's summary counts it: at its ``minimum_return`` for ``returns``, and
+        as missing (NaN, left out of the means) for a metric it never measured.
+        """
         columns = []
         for kind in types:
             entry = self.entries.get((agent, kind))
             if entry is None:
                 return None
-            runs = sorted(self.document(entry)["runs"], key=lambda r: r["seed"])
-            columns.append([pick(r) for r in runs])
+            document = self.document(entry)
+            failed = document["summary"]["minimum_return"] if returns else float("nan")
+            runs = sorted(document["runs"], key=lambda r: r["seed"])
+            columns.append([pick(r) if r["status"] == "ok" else failed for r in runs])
         return np.array(columns, dtype=np.float64).T
 
 
@@ -122,7 +128,7 @@ def ablations(board: Board) -> None:
     print("|---|---:|---:|---:|---:|")
     for agent in ABLATION_ROWS:
         paper = PAPER_ABLATIONS.get(agent)
-        ret = board.per_seed(agent, TYPES, returns_at("p=0.20"))
+        ret = board.per_seed(agent, TYPES, returns_at("p=0.20"), returns=True)
         clever = board.per_seed(agent, TYPES, clever_q_at("p=0.20"))
         ac = board.per_seed(agent, TYPES, ac_rate_at("p=0.20"))
         ac_pct = None if ac is None else 100 * ac
@@ -136,7 +142,7 @@ def ablations(board: Board) -> None:
     for agent, paper in PAPER_RBT1.items():
         row = []
         for (p_ret, p_cq), level in zip(paper, ("p=0.10", "p=0.20", "p=0.30", "p=0.40")):
-            ret = board.per_seed(agent, ("gaussian-v0",), returns_at(level))
+            ret = board.per_seed(agent, ("gaussian-v0",), returns_at(level), returns=True)
             clever = board.per_seed(agent, ("gaussian-v0",), clever_q_at(level))
             row.append(f"{p_ret} / {p_cq}; {cell(ret)} / {cell(clever, 3)}")
         print(f"| `{agent}` | " + " | ".join(row) + " |")
@@ -152,7 +158,7 @@ def main_table(board: Board) -> None:
         paper = PAPER_MAIN.get(agent)
         cols = []
         for i, level in enumerate(LEVELS):
-            ours = cell(board.per_seed(agent, TYPES, returns_at(level)))
+            ours = cell(board.per_seed(agent, TYPES, returns_at(level), returns=True))
             cols.append(f"{paper[i]}; {ours}" if paper else ours)
         print(f"| `{agent}` | " + " | ".join(cols) + " |")
 
