@@ -60,18 +60,12 @@ def _array_mb(obj: Any) -> float:
 def training_point(agent_id: str, n_seeds: int, steps: int, warmup: int, *, learning_starts: int = 100,
                    **workload: Any) -> dict[str, Any]:
     """One point: ``steps`` lockstep training steps of ``n_seeds`` members; rates and memory."""
-    from benchmarks.throughput import StepClock, build_workload, network_description, rates
+    from benchmarks.throughput import build_workload, timed_training
 
     work = build_workload(agent_id, n_seeds, steps, learning_starts=learning_starts, **workload)
     built_mb = _rss_mb()
-    clock = StepClock(warmup)
-    started = time.perf_counter()
-    work.train(on_step=clock)
-    ended = time.perf_counter()
-    work.env.close()
-    return {"agent": agent_id, "seeds": n_seeds, "steps_per_seed": steps, **rates(started, clock, ended, steps, n_seeds),
-            "rss_built_mb": built_mb, "peak_rss_mb": _peak_rss_mb(), "replay_mb": _array_mb(work.agent.replay),
-            "network": network_description(work.agent),
+    return {"agent": agent_id, **timed_training(work, steps, warmup), "rss_built_mb": built_mb,
+            "peak_rss_mb": _peak_rss_mb(), "replay_mb": _array_mb(work.agent.replay),
             **{k: v for k, v in workload.items() if k in ("frame_stack", "env_id", "env_options")}}
 
 

@@ -133,6 +133,12 @@ def harness_throughput(agent_id: str, n_seeds: int, steps: int, *, learning_star
     ``workload`` goes to :func:`build_workload` (``env_id``, ``env_options``, ``frame_stack``, ...).
     """
     work = build_workload(agent_id, n_seeds, steps, learning_starts=learning_starts, **workload)
+    return {"agent": agent_id, **timed_training(work, steps, warmup)}
+
+
+def timed_training(work: Workload, steps: int, warmup: int) -> dict[str, Any]:
+    """Train ``work`` for its ``steps`` env steps per member, timed; close its env; the rates and the network."""
+    n_seeds = len(work.seeds)
     clock = StepClock(warmup)
     started = time.perf_counter()
     logs = work.train(on_step=clock)
@@ -141,7 +147,6 @@ def harness_throughput(agent_id: str, n_seeds: int, steps: int, *, learning_star
     env_steps = sum(log.env_steps for log in logs)
     assert env_steps == n_seeds * steps, (env_steps, n_seeds, steps)  # every member ran the whole budget
     return {
-        "agent": agent_id,
         "seeds": n_seeds,
         "steps_per_seed": steps,
         "gradient_steps_per_seed": int(work.agent.updates),
