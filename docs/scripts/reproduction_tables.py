@@ -3,6 +3,8 @@
     python docs/scripts/reproduction_tables.py ablations   # tables "tab:aba:2" and "tab:rbt1"
     python docs/scripts/reproduction_tables.py main         # table "tab:sp:41" for the agents on the board
     python docs/scripts/reproduction_tables.py table1       # Table 1 ("tab:table:1"): AC-Rate and CLEVER-Q
+    python docs/scripts/reproduction_tables.py transfer     # tables "tab:transfer:DQN" and "tab:transfer:CIQ"
+    python docs/scripts/reproduction_tables.py markov       # table "tab:markov" (Env1; --board for Env2)
 
 Every number comes from the committed leaderboard
 (``leaderboards/ciq-aaai22-v3/cartpole-v0.json`` by default, ``--board``) and
@@ -45,10 +47,19 @@ PAPER_TABLE1 = {"gaussian-v0": {"dqn-v0": ((82.10, 0.176), (72.15, 0.130), (69.7
                 "fgsm-v0": {"dqn-v0": ((62.23, 0.169), (9.68, 0.171), (1.22, 0.052)),
                             "ciq-v0": ((99.52, 0.248), (98.52, 0.236), (98.10, 0.230))}}
 ABLATION_ROWS = ("ciq-v0", "ciq-b1-v1", "ciq-b2-v0", "ciq-b3-v0", "dqn-matched-v0")
+#: tables "tab:transfer:DQN" and "tab:transfer:CIQ": return at P = 20%, rows the training type, columns the test type
+PAPER_TRANSFER = {"dqn-v0": ((67.4, 38.4, 43.7, 52.1), (53.2, 42.5, 35.3, 44.2), (46.2, 27.4, 85.7, 50.3),
+                             (62.3, 26.2, 45.9, 62.1)),
+                  "ciq-v0": ((195.1, 165.2, 158.2, 167.8), (162.8, 195.0, 152.4, 162.5), (131.3, 121.1, 195.3, 145.7),
+                             (161.6, 135.8, 147.1, 195.2))}
+#: table "tab:markov": trained under 20% i.i.d. Gaussian noise, tested under the Markov schedule; Env1, Env2
+PAPER_MARKOV = {"dqn-v0": (112.3, 9.4), "ciq-v0": (195.0, 12.1), "dqn-cf-v0": (181.4, 11.7),
+                "dqn-sa-v0": (131.4, 9.1), "dvrlq-v0": (112.1, 11.5), "dqn-vae-v0": (163.7, 11.2),
+                "cevae-q-v0": (155.6, 11.2)}
 
 
 class Board:
-    """The board's entries trained and tested under one type at 20%, with their result documents."""
+    """The board's entries trained at 20% (keyed by agent, training and test type), with their result documents."""
 
     def __init__(self, path: Path) -> None:
         from resilbench.results import read_json
@@ -56,8 +67,8 @@ class Board:
         self.path = path
         self.entries = {}
         for entry in read_json(path, schema="leaderboard")["entries"]:
-            if entry["level"] == 0.2 and entry["test_interference"] == entry["interference"]:
-                self.entries[entry["agent"], entry["interference"]] = entry
+            if entry["level"] == 0.2:
+                self.entries[entry["agent"], entry["interference"], entry["test_interference"]] = entry
         self._documents: dict[str, dict[str, Any]] = {}
 
     def document(self, entry: dict[str, Any]) -> dict[str, Any]:
@@ -68,15 +79,18 @@ class Board:
             self._documents[name] = read_json(self.path.parent / name, schema="results")
         return self._documents[name]
 
-    def per_seed(self, agent: str, types: tuple[str, ...], pick: Any, returns: bool = False) -> np.ndarray | None:
-        """``(seeds, types)`` of ``pick(record)`` over every seed.
+    def per_seed(self, agent: str, types: tuple[str, ...], pick: Any, returns: bool = False,
+                 test: str | None = None) -> np.ndarray | None:
+        """``(seeds, types)`` of ``pick(record)`` over every seed, trained under each of ``types``.
+
+        Each run is tested under its training type, or under ``test`` when given (the transfer tables).
 
         A failed seed counts as the protocol's summary counts it: at its ``minimum_return`` for ``returns``, and
         as missing (NaN, left out of the means) for a metric it never measured.
         """
         columns = []
         for kind in types:
-            entry = self.entries.get((agent, kind))
+            entry = self.entries.get((agent, kind, test or kind))
             if entry is None:
                 return None
             document = self.document(entry)
@@ -149,7 +163,7 @@ def ablations(board: Board) -> None:
 
 
 def main_table(board: Board) -> None:
-    complete = {agent for agent, _ in board.entries if all((agent, kind) in board.entries for kind in TYPES)}
+    complete = {agent for agent, *_ in board.entries if all((agent, kind, kind) in board.entries for kind in TYPES)}
     agents = sorted(complete | set(PAPER_MAIN))
     print('Table "tab:sp:41" (mean return over the four types; paper, then ours with its interval):\n')
     print("| model | " + " | ".join(LEVELS) + " |")
@@ -178,13 +192,37 @@ def table1(board: Board) -> None:
             print(f"| `{kind}` | `{agent}` | " + " | ".join(row) + " |")
 
 
+def transfer(board: Board) -> None:
+    for agent, paper in PAPER_TRANSFER.items():
+        print(f'\nTable "tab:transfer:{agent.split("-")[0].upper()}" ({agent}, trained at 20% under the row\'s type, '
+              'tested at P = 20% under the column\'s; paper, then ours):\n')
+        print("| train / test | " + " | ".join(TYPES) + " |")
+        print("|---|" + "---:|" * len(TYPES))
+        for kind, paper_row in zip(TYPES, paper):
+            cols = [f"{p}; {cell(board.per_seed(agent, (kind,), returns_at('p=0.20'), returns=True, test=test))}"
+                    for p, test in zip(paper_row, TYPES)]
+            print(f"| `{kind}` | " + " | ".join(cols) + " |")
+
+
+def markov(board: Board) -> None:
+    env = 1 if board.path.stem.startswith("cartpole") else 2
+    print(f'Table "tab:markov" (Env{env}, {board.path.stem}: trained under 20% i.i.d. Gaussian noise, tested under '
+          'the Markov schedule; paper, then ours):\n')
+    print("| model | Markov | i.i.d. 10% (the Markov schedule's stationary level), ours |")
+    print("|---|---:|---:|")
+    for agent, paper in PAPER_MARKOV.items():
+        ours = cell(board.per_seed(agent, ("gaussian-v0",), returns_at("markov"), returns=True))
+        iid = cell(board.per_seed(agent, ("gaussian-v0",), returns_at("p=0.10"), returns=True))
+        print(f"| `{agent}` | {paper[env - 1]}; {ours} | {iid} |")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("table", choices=("ablations", "main", "table1"))
+    p.add_argument("table", choices=("ablations", "main", "table1", "transfer", "markov"))
     p.add_argument("--board", type=Path, default=BOARD)
     args = p.parse_args()
     board = Board(args.board)
-    {"ablations": ablations, "main": main_table, "table1": table1}[args.table](board)
+    {"ablations": ablations, "main": main_table, "table1": table1, "transfer": transfer, "markov": markov}[args.table](board)
 
 
 if __name__ == "__main__":
