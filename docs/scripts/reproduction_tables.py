@@ -196,12 +196,37 @@ def transfer(board: Board) -> None:
     for agent, paper in PAPER_TRANSFER.items():
         print(f'\nTable "tab:transfer:{agent.split("-")[0].upper()}" ({agent}, trained at 20% under the row\'s type, '
               'tested at P = 20% under the column\'s; paper, then ours):\n')
-        print("| train / test | " + " | ".join(TYPES) + " |")
-        print("|---|" + "---:|" * len(TYPES))
+        print("| train / test | " + " | ".join(TYPES) + " | clean (p = 0), ours |")
+        print("|---|" + "---:|" * (len(TYPES) + 1))
         for kind, paper_row in zip(TYPES, paper):
             cols = [f"{p}; {cell(board.per_seed(agent, (kind,), returns_at('p=0.20'), returns=True, test=test))}"
                     for p, test in zip(paper_row, TYPES)]
-            print(f"| `{kind}` | " + " | ".join(cols) + " |")
+            clean = cell(board.per_seed(agent, (kind,), returns_at("p=0.00"), returns=True))
+            print(f"| `{kind}` | " + " | ".join(cols) + f" | {clean} |")
+    transfer_gap(board)
+
+
+def paired_difference(a: np.ndarray, b: np.ndarray) -> str:
+    """Mean of ``a - b`` over shared seeds (rows), with the percentile bootstrap over seeds, and the seeds where a > b."""
+    from resilbench.metrics.intervals import bootstrap, percentile_interval
+
+    diff = (a - b)[:, 0]
+    low, high = percentile_interval(bootstrap(diff[:, None], lambda r: r.mean(axis=(1, 2)), reps=2000, seed=0), 0.95)
+    return f"{diff.mean():+.1f} [{low:+.1f}, {high:+.1f}], {int((diff > 0).sum())}/{len(diff)}"
+
+
+def transfer_gap(board: Board) -> None:
+    print('\nCIQ - DQN per cell of the transfer tables (P = 20%; paired over seeds 0-9, which play the same test '
+          'episodes; then the seeds where CIQ is higher):\n')
+    print("| train / test | " + " | ".join(TYPES) + " |")
+    print("|---|" + "---:|" * len(TYPES))
+    for kind in TYPES:
+        cols = []
+        for test in TYPES:
+            ciq, dqn = (board.per_seed(agent, (kind,), returns_at("p=0.20"), returns=True, test=test)
+                        for agent in ("ciq-v0", "dqn-v0"))
+            cols.append("not run" if ciq is None or dqn is None else paired_difference(ciq, dqn))
+        print(f"| `{kind}` | " + " | ".join(cols) + " |")
 
 
 def markov(board: Board) -> None:
