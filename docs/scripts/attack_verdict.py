@@ -14,7 +14,12 @@ those networks:
   attack, and for every agent with the same seeds (paired evaluation);
 - the learned adversary ``paad-v0`` at the training eps only (its directors are
   trained for that budget, ``train_steps`` env steps per member, every frame
-  attacked, before its first episode).
+  attacked, before its first episode);
+- ``clean`` at every level of the plan: the episodes of ``budget/p=<p>`` played
+  with no interference, so that "clean minus attacked" compares the same
+  episodes (the clean point ``p=0.00`` above plays the protocol's clean test
+  episodes, which are other episodes). ``--point clean:LEVELS:0`` plays only
+  these.
 
 The file is rewritten after every point, so a measurement stopped midway keeps
 what it measured.
@@ -89,8 +94,12 @@ def measure(args: argparse.Namespace) -> None:
 
     def play(kind: str, level: float, eps: float, paad: bool = False) -> None:
         name = f"budget/p={level:.2f}" if level > 0 else "p=0.00"
-        env = make_vector_env(spec.id, len(seeds), interference=kind, level=level, seeds=seeds,
-                              autoreset="disabled", env_options=cell.env_options, schedule="iid", eps=eps)
+        if kind == "clean":  # the level's episodes (reset seeds and agent draws), nothing interfered
+            env = make_vector_env(spec.id, len(seeds), seeds=seeds, autoreset="disabled",
+                                  env_options=cell.env_options)
+        else:
+            env = make_vector_env(spec.id, len(seeds), interference=kind, level=level, seeds=seeds,
+                                  autoreset="disabled", env_options=cell.env_options, schedule="iid", eps=eps)
         started = time.perf_counter()
         try:
             if paad:
@@ -110,8 +119,11 @@ def measure(args: argparse.Namespace) -> None:
         mean = np.mean([p["scored_return"] for p in points])
         print(f"{key}: mean return {mean:.1f} ({out['seconds'][key]:.0f} s)", flush=True)
 
-    play("pgd-v1", 0.0, args.eps)
     plan = args.point or [f"{a}:{args.levels}:{args.grid}" for a in args.attacks.split(",")]
+    if not all(item.startswith("clean:") for item in plan):
+        play("pgd-v1", 0.0, args.eps)
+        levels = dict.fromkeys(level for item in plan for level in item.split(":")[1].split(","))
+        plan = [f"clean:{','.join(levels)}:0", *plan]
     for item in plan:
         kind, levels, grid = item.split(":")
         if not predicts and kind in SWITCH_ATTACKS:
@@ -204,12 +216,20 @@ def versus_cell(doc: dict, key: str, base: dict) -> str | None:
 
 
 def loss_cell(doc: dict, key: str, _base: dict) -> str | None:
-    clean_key = next((k for k in doc["points"] if "/p=0.00/" in k), None)
-    if key not in doc["points"] or clean_key is None or key == clean_key:
+    """Clean minus attacked per seed: on the same episodes when the file has the level's clean point.
+
+    Files without it (measured before it existed) compare with the protocol's clean test episodes, which are
+    other episodes; the cell says so.
+    """
+    level = key.split("/")[1]
+    paired = f"clean/{level}/eps=0"
+    clean_key = paired if paired in doc["points"] else next((k for k in doc["points"] if "/p=0.00/" in k), None)
+    if key not in doc["points"] or clean_key is None or key.startswith("clean/") or "/p=0.00/" in key:
         return None
     clean, attacked = scored(doc, clean_key), scored(doc, key)
     drops = [clean[s] - attacked[s] for s in clean]
-    return f"{interval(drops, signed=True)}, {100 * np.mean(drops) / np.mean(list(clean.values())):.0f}%"
+    share = f"{100 * np.mean(drops) / np.mean(list(clean.values())):.0f}%"
+    return f"{interval(drops, signed=True)}, {share}" + ("" if clean_key == paired else " (clean: other episodes)")
 
 
 def beyond_pgd_cell(doc: dict, key: str, _base: dict) -> str | None:
@@ -229,7 +249,8 @@ def report(args: argparse.Namespace) -> None:
         (docs, returns_cell, "{}: return [95% CI], AC-Rate, recall, FPR", lambda key: True),
         (others, versus_cell, f"{base_label} - {{}} [95% CI]", lambda key: key in base["points"]),
         (docs, loss_cell, "{}: clean - attacked [95% CI], share of clean", lambda key: True),
-        (docs, beyond_pgd_cell, "{}: attack - pgd-v1 [95% CI], seeds lower", lambda key: not key.startswith("pgd-v1/")),
+        (docs, beyond_pgd_cell, "{}: attack - pgd-v1 [95% CI], seeds lower",
+         lambda key: not key.startswith(("pgd-v1/", "clean/"))),
     ]
     for n, (columns, cell, title, shown) in enumerate(tables):
         print(("\n" if n else "") + "| attack / level / eps | "
@@ -252,7 +273,7 @@ def draw(docs: list[tuple[str, dict]], path: str) -> None:
     levels = sorted({k.split("/")[1] for _, d in docs for k in d["points"] if k.split("/")[1] != "p=0.00"},
                     reverse=True)
     series = [(label, kind) for label, doc in docs
-              for kind in dict.fromkeys(key.split("/")[0] for key in doc["points"]) if kind != "paad-v0"]
+              for kind in dict.fromkeys(key.split("/")[0] for key in doc["points"]) if kind not in ("paad-v0", "clean")]
     colours = {s: f"C{i}" for i, s in enumerate(series)}  # one colour per agent and attack in every panel
     fig, axes = plt.subplots(1, len(levels), figsize=(5.5 * len(levels), 3.8), sharey=True)
     for ax, level in zip(np.atleast_1d(axes), levels, strict=True):
@@ -268,7 +289,7 @@ def draw(docs: list[tuple[str, dict]], path: str) -> None:
                 ax.fill_between(eps, [e.low for e in est], [e.high for e in est], alpha=0.15, color=colour)
         ax.set_xscale("log")
         ax.set_xlabel("eps (calibrated std per dimension)")
-        ax.set_title(f"CartPole-v0, {level} of steps attacked")
+        ax.set_title(f"{docs[0][1]['args']['env']}, {level} of steps attacked")
         ax.grid(alpha=0.3)
     np.atleast_1d(axes)[0].set_ylabel("mean return over seeds (95% bootstrap CI)")
     np.atleast_1d(axes)[-1].legend(fontsize=7)
