@@ -207,17 +207,17 @@ def transfer(board: Board) -> None:
 
 
 def paired_difference(a: np.ndarray, b: np.ndarray) -> str:
-    """Mean of ``a - b`` over shared seeds (rows), with the percentile bootstrap over seeds, and the seeds where a > b."""
+    """Mean of ``a - b`` over seeds (rows), with the percentile bootstrap over seeds, and the seeds where a > b / a < b."""
     from resilbench.metrics.intervals import bootstrap, percentile_interval
 
     diff = (a - b)[:, 0]
     low, high = percentile_interval(bootstrap(diff[:, None], lambda r: r.mean(axis=(1, 2)), reps=2000, seed=0), 0.95)
-    return f"{diff.mean():+.1f} [{low:+.1f}, {high:+.1f}], {int((diff > 0).sum())}/{len(diff)}"
+    return f"{diff.mean():+.1f} [{low:+.1f}, {high:+.1f}], {int((diff > 0).sum())} / {int((diff < 0).sum())}"
 
 
 def transfer_gap(board: Board) -> None:
     print('\nCIQ - DQN per cell of the transfer tables (P = 20%; paired over seeds 0-9, which play the same test '
-          'episodes; then the seeds where CIQ is higher):\n')
+          'episodes; then the seeds where CIQ is higher / lower, of 10):\n')
     print("| train / test | " + " | ".join(TYPES) + " |")
     print("|---|" + "---:|" * len(TYPES))
     for kind in TYPES:
@@ -233,12 +233,16 @@ def markov(board: Board) -> None:
     env = 1 if board.path.stem.startswith("cartpole") else 2
     print(f'Table "tab:markov" (Env{env}, {board.path.stem}: trained under 20% i.i.d. Gaussian noise, tested under '
           'the Markov schedule; paper, then ours):\n')
-    print("| model | Markov | i.i.d. 10% (the Markov schedule's stationary level), ours |")
-    print("|---|---:|---:|")
+    print("| model | Markov | i.i.d. 10% (the Markov schedule's stationary level), ours | CIQ - model under Markov, "
+          "paired over seeds; seeds where CIQ is higher / lower |")
+    print("|---|---:|---:|---:|")
+    ciq = board.per_seed("ciq-v0", ("gaussian-v0",), returns_at("markov"), returns=True)
     for agent, paper in PAPER_MARKOV.items():
-        ours = cell(board.per_seed(agent, ("gaussian-v0",), returns_at("markov"), returns=True))
+        markov_returns = board.per_seed(agent, ("gaussian-v0",), returns_at("markov"), returns=True)
         iid = cell(board.per_seed(agent, ("gaussian-v0",), returns_at("p=0.10"), returns=True))
-        print(f"| `{agent}` | {paper[env - 1]}; {ours} | {iid} |")
+        gap = ("-" if agent == "ciq-v0" else "not run" if ciq is None or markov_returns is None
+               else paired_difference(ciq, markov_returns))
+        print(f"| `{agent}` | {paper[env - 1]}; {cell(markov_returns)} | {iid} | {gap} |")
 
 
 def main() -> None:
