@@ -207,12 +207,10 @@ def transfer(board: Board) -> None:
 
 
 def paired_difference(a: np.ndarray, b: np.ndarray) -> str:
-    """Mean of ``a - b`` over seeds (rows), with the percentile bootstrap over seeds, and the seeds where a > b / a < b."""
-    from resilbench.metrics.intervals import bootstrap, percentile_interval
-
-    diff = (a - b)[:, 0]
-    low, high = percentile_interval(bootstrap(diff[:, None], lambda r: r.mean(axis=(1, 2)), reps=2000, seed=0), 0.95)
-    return f"{diff.mean():+.1f} [{low:+.1f}, {high:+.1f}], {int((diff > 0).sum())} / {int((diff < 0).sum())}"
+    """Mean of ``a - b`` (one column) over seeds, with its bootstrap interval, and the seeds where a > b / a < b."""
+    diff = a - b
+    mean, low, high = mean_and_interval(diff)
+    return f"{mean:+.1f} [{low:+.1f}, {high:+.1f}], {int((diff > 0).sum())} / {int((diff < 0).sum())}"
 
 
 def transfer_gap(board: Board) -> None:
