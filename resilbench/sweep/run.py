@@ -211,14 +211,19 @@ def _shape(cell: Cell, trained: int, estimate: Estimate, executor: str, workers:
 
 
 def _leaderboards(plan: SweepPlan, notify: Callable[[str], None]) -> list[Path]:
-    """The leaderboards of every run of the grid that has a result (``resilbench leaderboard build`` on them)."""
+    """The leaderboards of every run of the grid that has a result (``resilbench leaderboard build`` on them).
+
+    The build merges: a board in ``<out>/leaderboards`` that holds entries of other runs (another grid swept
+    into the same folder) keeps them, each checked against its result file first, so a second grid adds to
+    the first one's board instead of refusing to replace it.
+    """
     from resilbench import leaderboard
 
     runs = [str(r.run_dir) for c in plan.cells for r in c.runs if (r.run_dir / "results.json").is_file()]
     if not runs:
         return []
     try:
-        return leaderboard.build(runs, plan.out / "leaderboards", report=notify)
+        return leaderboard.build(runs, plan.out / "leaderboards", report=notify, merge=True)
     except ResilbenchError as exc:
         notify(f"no leaderboard built: {exc}")
         return []
