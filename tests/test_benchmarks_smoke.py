@@ -16,7 +16,7 @@ import pytest
 # benchmarks/ is not an installed package: import it from the checkout, whichever way pytest was started
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks import ceiling, protocol_runs, run, sb3_baseline, throughput  # noqa: E402
+from benchmarks import ceiling, manual_backward, protocol_runs, run, sb3_baseline, throughput  # noqa: E402
 from benchmarks.attack_cost import attack_cost  # noqa: E402
 from benchmarks.phases import run_cli  # noqa: E402
 from benchmarks.profile_harness import PARTS, profile_training  # noqa: E402
@@ -28,6 +28,21 @@ def test_harness_throughput_counts_learning_steps():
     assert result["gradient_steps_per_seed"] == 31  # steps 10..40 learn, train_freq = 1
     assert result["network"]["hidden"] == [32, 32] and result["network"]["batch_size"] == 32
     assert result["env_steps_per_s"] == pytest.approx(80 / result["seconds"])
+
+
+@pytest.mark.parametrize("seeds", [1, 3])
+def test_the_hand_written_backward_pass_is_bitwise_autograds(seeds):
+    point = manual_backward.measure(seeds, rounds=2, updates=30)  # raises where any bit differs
+    assert point["bitwise_equal"] and len(point["us_per_update"]["manual"]) == 2
+
+
+def test_the_hand_written_backward_pass_refuses_what_it_does_not_cover():
+    import dataclasses
+
+    agent, _ = manual_backward.build(1, warm_transitions=40)
+    agent.config = dataclasses.replace(agent.config, double=True)  # DDQN's target
+    with pytest.raises(ValueError, match="dqn-v0's update only"):
+        manual_backward.manual_update(agent, agent.replay.sample(agent.streams["replay"].uniform((32,))))
 
 
 def test_minimal_loop_cartpole_matches_gymnasium():
