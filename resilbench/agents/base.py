@@ -77,6 +77,11 @@ class Agent(abc.ABC):
 
     #: the agent's config dataclass; fields are the ``-o key=value`` options
     Config: ClassVar[type]
+    #: whether :meth:`q_values` draws random numbers that depend on how the rows it evaluates are split into
+    #: calls (DVRLQ draws its particles' normals, then their resampling uniforms, in every call): CLEVER-Q and
+    #: the measured adversarial radius then score each member in the calls it would make alone, not all members
+    #: in shared passes, whose split into calls depends on how many members there are
+    scores_members_alone: ClassVar[bool] = False
 
     def __init__(
         self,

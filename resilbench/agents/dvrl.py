@@ -254,6 +254,7 @@ class DVRLQAgent(DQNAgent):
     Config = DVRLConfig
     #: whether the model has DVRLQ-CF's classifier
     model_classifier: ClassVar[bool] = False
+    scores_members_alone = True  # a filter step draws normals, then uniforms: see Agent.scores_members_alone
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)

@@ -333,20 +333,28 @@ def robustness(agent: Agent, switch: str, states: np.ndarray, per_model: bool, g
     def marks(group: Group) -> dict[str, Any]:
         return {"q": what, "units": settings.units, "states": group.source} if v2 else {}
 
+    def each_member(score: Any, **options: Any) -> list[Any]:
+        """``score`` (CLEVER-Q or the radius) of every member: in shared passes, or, where the agent's Q-values
+        draw numbers that follow the split into calls (``Agent.scores_members_alone``), one member at a time."""
+        if not agent.scores_members_alone:
+            return score(q_fn, states, n_models=n, per_model=per_model, **options)
+        return [score(lambda y, _, k=k: q_fn(y, [k]), states[k : k + 1] if per_model else states, n_models=1,
+                      per_model=per_model, **options)[0] for k in range(n)]
+
     for norm in settings.norms:
         if q_fn is None:
             for name, group in groups.items():
                 for k in range(n):
                     out[name][k][norm] = not_applicable(norm, int(group.mask[k].sum()), group.params[k] | marks(group))
             continue
-        results = clever_q_batched(q_fn, states, norm=norm, n_models=n, n_batches=settings.n_batches,
-                                   batch_size=settings.batch_size, radius=settings.radius, seed=settings.seed,
-                                   scale=scale, clip=clip, per_model=per_model)
+        results = each_member(clever_q_batched, norm=norm, n_batches=settings.n_batches,
+                              batch_size=settings.batch_size, radius=settings.radius, seed=settings.seed,
+                              scale=scale, clip=clip)
         radii = None
         if v2 and settings.radius_bisections > 0:
-            radii = adversarial_radius_batched(q_fn, states, norm, n_models=n, per_model=per_model,
-                                               max_radius=settings.radius, bisections=settings.radius_bisections,
-                                               steps=settings.radius_steps, scale=scale, clip=clip)
+            radii = each_member(adversarial_radius_batched, norm=norm, max_radius=settings.radius,
+                                bisections=settings.radius_bisections, steps=settings.radius_steps, scale=scale,
+                                clip=clip)
         for name, group in groups.items():
             for k, result in enumerate(results):
                 mask = group.mask[k]
