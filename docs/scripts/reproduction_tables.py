@@ -5,6 +5,7 @@
     python docs/scripts/reproduction_tables.py table1       # Table 1 ("tab:table:1"): AC-Rate and CLEVER-Q
     python docs/scripts/reproduction_tables.py transfer     # tables "tab:transfer:DQN" and "tab:transfer:CIQ"
     python docs/scripts/reproduction_tables.py markov       # table "tab:markov" (Env1; --board for Env2)
+    python docs/scripts/reproduction_tables.py adversarial  # trained under FGSM, tested under the worst case
 
 Every number comes from the committed leaderboard
 (``leaderboards/ciq-aaai22-v3/cartpole-v0.json`` by default, ``--board``) and
@@ -243,13 +244,45 @@ def markov(board: Board) -> None:
         print(f"| `{agent}` | {paper[env - 1]}; {cell(markov_returns)} | {iid} | {gap} |")
 
 
+#: the adversarial grid's rows, in the order of the analysis
+ADVERSARIAL_ROWS = ("dqn-v0", "dqn-matched-v0", "ciq-v0")
+WORST_CASE = "worst-case-v0"
+
+
+def adversarial(board: Board) -> None:
+    """Trained under 20% FGSM, tested under the worst case over the attack suite (the adversarial grid)."""
+    print("Trained under 20% FGSM; return under worst-case-v0 at each i.i.d. level, then under FGSM (the same "
+          "networks and episodes), and what the worst case costs beyond FGSM at 20%, paired over seeds:\n")
+    levels = LEVELS[1:-1]
+    print("| model | " + " | ".join(f"{lv} worst case; FGSM" for lv in levels) + " | FGSM - worst case at 20% |")
+    print("|---|" + "---:|" * (len(levels) + 1))
+    rows = {}
+    for agent in ADVERSARIAL_ROWS:
+        cells = []
+        for level in levels:
+            worst = board.per_seed(agent, ("fgsm-v0",), returns_at(level), returns=True, test=WORST_CASE)
+            fgsm = board.per_seed(agent, ("fgsm-v0",), returns_at(level), returns=True)
+            cells.append(f"{cell(worst)}; {cell(fgsm)}")
+        worst = board.per_seed(agent, ("fgsm-v0",), returns_at("p=0.20"), returns=True, test=WORST_CASE)
+        fgsm = board.per_seed(agent, ("fgsm-v0",), returns_at("p=0.20"), returns=True)
+        rows[agent] = worst
+        gap = "not run" if worst is None or fgsm is None else paired_difference(fgsm, worst)
+        print(f"| `{agent}` | " + " | ".join(cells) + f" | {gap} |")
+    print("\nCIQ - model under the worst case at 20%, paired over seeds (seeds where CIQ is higher / lower):\n")
+    for agent in ADVERSARIAL_ROWS[:-1]:
+        ciq, other = rows["ciq-v0"], rows[agent]
+        gap = "not run" if ciq is None or other is None else paired_difference(ciq, other)
+        print(f"- `{agent}`: {gap}")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("table", choices=("ablations", "main", "table1", "transfer", "markov"))
+    p.add_argument("table", choices=("ablations", "main", "table1", "transfer", "markov", "adversarial"))
     p.add_argument("--board", type=Path, default=BOARD)
     args = p.parse_args()
     board = Board(args.board)
-    {"ablations": ablations, "main": main_table, "table1": table1, "transfer": transfer, "markov": markov}[args.table](board)
+    {"ablations": ablations, "main": main_table, "table1": table1, "transfer": transfer, "markov": markov,
+     "adversarial": adversarial}[args.table](board)
 
 
 if __name__ == "__main__":
