@@ -336,7 +336,7 @@ def robustness(agent: Agent, switch: str, states: np.ndarray, per_model: bool, g
     def each_member(score: Any, **options: Any) -> list[Any]:
         """``score`` (CLEVER-Q or the radius) of every member: in shared passes, or, where the agent's Q-values
         draw numbers that follow the split into calls (``Agent.scores_members_alone``), one member at a time."""
-        if not agent.scores_members_alone:
+        if not getattr(agent, "scores_members_alone", False):  # a duck-typed agent (tests, plugins) may not say
             return score(q_fn, states, n_models=n, per_model=per_model, **options)
         return [score(lambda y, _, k=k: q_fn(y, [k]), states[k : k + 1] if per_model else states, n_models=1,
                       per_model=per_model, **options)[0] for k in range(n)]
