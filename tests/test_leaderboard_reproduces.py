@@ -26,10 +26,12 @@ from resilbench.results import read_json, write_json_atomic
 COMMITTED = Path(__file__).resolve().parents[1] / "leaderboards"
 
 #: tolerances of the committed-entry check (docs/results.md, "verify"). Relative, for every number: of eight re-runs
-#: of a committed seed, one differed in CLEVER-Q's adversarial radius by 9e-9, a float reduction's last bits; a seed
-#: whose training or any greedy action differs moves its returns by whole steps, far beyond this. Absolute, for the
-#: treatment effects: under gradient attacks they moved by 2.3e-4 to 5.6e-4 with the process's earlier work.
-RTOL, ATE_ATOL = 1e-6, 2e-3
+#: of a committed seed, one differed in CLEVER-Q's adversarial radius by 9e-9, a float reduction's last bits; on
+#: another CPU (an AVX-512 EPYC, ATen held to AVX2) a CLEVER-Q score of 5.5e-4 (ciq-t-v0, Gaussian, seed 6) moved by
+#: 1.4e-6; a seed whose training or any greedy action differs moves its returns by whole steps, far beyond this.
+#: Absolute, for the treatment effects: under gradient attacks they moved by 2.3e-4 to 5.6e-4 with the process's
+#: earlier work.
+RTOL, ATE_ATOL = 1e-5, 2e-3
 
 
 @pytest.fixture(scope="module")
