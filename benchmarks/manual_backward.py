@@ -113,11 +113,12 @@ def measure(n_seeds: int, rounds: int, updates: int) -> dict[str, Any]:
         if not all(np.array_equal(reported[k], mine[k]) for k in mine):
             raise AssertionError(f"{n_seeds} seeds: the hand-written step reports other losses than autograd's")
     times: dict[str, list[float]] = {"autograd": [], "manual": []}
+    ways = {"autograd": auto.update, "manual": lambda batch: manual_update(manual, batch)}
     for r in range(rounds):
-        for name, step, agent in (("autograd", auto.update, auto), ("manual", manual_update, manual)):
+        for name, step in ways.items():
             started = time.perf_counter()
             for batch in batches:
-                step(batch) if name == "autograd" else step(agent, batch)
+                step(batch)
             times[name].append((time.perf_counter() - started) / len(batches) * 1e6)
         if not _same(auto, manual):
             raise AssertionError(f"{n_seeds} seeds: parameters differ from autograd's after round {r + 1}")

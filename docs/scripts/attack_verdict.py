@@ -77,7 +77,8 @@ def measure(args: argparse.Namespace) -> None:
     episodes = args.episodes or protocol.test_episodes
     minimum = (spec.return_range or (None,))[0]
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    out = {"args": vars(args) | {"json": Path(args.json).name}, "agent": cell.agent.id, "seeds": seeds, "episodes": episodes,
+    out = {"args": vars(args) | {"json": Path(args.json).name},  # its name: where it was written is this machine's
+           "agent": cell.agent.id, "seeds": seeds, "episodes": episodes,
            "made": {"version": __version__, "commit": commit, "machine": platform.platform(),
                     "cpus": os.cpu_count(), "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())},
            "points": {}, "seconds": {}}

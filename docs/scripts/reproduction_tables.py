@@ -258,16 +258,12 @@ def adversarial(board: Board) -> None:
     print("|---|" + "---:|" * (len(levels) + 1))
     rows = {}
     for agent in ADVERSARIAL_ROWS:
-        cells = []
-        for level in levels:
-            worst = board.per_seed(agent, ("fgsm-v0",), returns_at(level), returns=True, test=WORST_CASE)
-            fgsm = board.per_seed(agent, ("fgsm-v0",), returns_at(level), returns=True)
-            cells.append(f"{cell(worst)}; {cell(fgsm)}")
-        worst = board.per_seed(agent, ("fgsm-v0",), returns_at("p=0.20"), returns=True, test=WORST_CASE)
-        fgsm = board.per_seed(agent, ("fgsm-v0",), returns_at("p=0.20"), returns=True)
+        pairs = {level: (board.per_seed(agent, ("fgsm-v0",), returns_at(level), returns=True, test=WORST_CASE),
+                         board.per_seed(agent, ("fgsm-v0",), returns_at(level), returns=True)) for level in levels}
+        worst, fgsm = pairs["p=0.20"]
         rows[agent] = worst
         gap = "not run" if worst is None or fgsm is None else paired_difference(fgsm, worst)
-        print(f"| `{agent}` | " + " | ".join(cells) + f" | {gap} |")
+        print(f"| `{agent}` | " + " | ".join(f"{cell(w)}; {cell(f)}" for w, f in pairs.values()) + f" | {gap} |")
     print("\nCIQ - model under the worst case at 20%, paired over seeds (seeds where CIQ is higher / lower):\n")
     for agent in ADVERSARIAL_ROWS[:-1]:
         ciq, other = rows["ciq-v0"], rows[agent]
